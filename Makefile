@@ -1,0 +1,31 @@
+# The README's two commands: `make run` (main job) and `make test` (tests). Both set up first.
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.setup-stamp
+PLUGINS := $(sort $(wildcard plugins/*/pyproject.toml))
+RUN_CONFIG ?= configs/planar.yaml
+PYTEST_ARGS ?=
+
+.PHONY: setup run test lint typecheck clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml $(PLUGINS) tools/setup_env.sh
+	bash tools/setup_env.sh "$(PY)" "$(VENV)"
+	@touch $@
+
+run: setup
+	$(BIN)/dvs-hw run $(RUN_CONFIG)
+
+lint: setup
+	$(BIN)/ruff check dvs_hw plugins tests tools
+
+typecheck: setup
+	$(BIN)/mypy
+
+test: setup lint typecheck
+	$(BIN)/python -m pytest $(PYTEST_ARGS)
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache runs

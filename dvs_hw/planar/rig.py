@@ -1,0 +1,306 @@
+"""Planar scene backend: a textured plane under a pinhole camera on a kinematic pan-tilt.
+
+The image of a textured plane under a pinhole camera is exactly a homography warp of its
+texture, so this renderer is exact up to resampling and gives ground truth (pose, H, centroid,
+area) at no cost. The pan-tilt integrates commanded joint rates with a first-order lag, an
+acceleration bound and hard joint limits. It is the fast backend for unit and closed-loop tests.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, Field
+
+from ..context import BuildContext
+from ..geometry import apply_h, plane_homography, polygon_area, polygon_centroid
+from ..interfaces import Camera, DeviceError, PanTiltActuator, PluginConfig, Rig
+from ..kinematics import KinematicsConfig, PanTiltKinematics
+from ..trajectory import R_FACING as _R_FACING
+from ..trajectory import ApproachRecede, Trajectory
+from ..types import (
+    FloatArray,
+    Frame,
+    GroundTruth,
+    Intrinsics,
+    JointLimits,
+    JointRates,
+    JointState,
+    TemplateView,
+)
+from .textures import background_texture, load_texture
+
+
+class JointModel(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    pan_min_deg: float = -170.0
+    pan_max_deg: float = 170.0
+    tilt_min_deg: float = -60.0
+    tilt_max_deg: float = 60.0
+    rate_max: float = Field(3.0, gt=0, description="rad/s, each joint")
+    accel_max: float = Field(30.0, gt=0, description="rad/s^2, each joint")
+    lag_s: float = Field(0.02, ge=0, description="first-order velocity lag time constant (s)")
+    initial_deg: tuple[float, float] = (0.0, 0.0)
+
+    def limits(self) -> JointLimits:
+        r = math.radians
+        return JointLimits(r(self.pan_min_deg), r(self.pan_max_deg), r(self.tilt_min_deg),
+                           r(self.tilt_max_deg), self.rate_max, self.rate_max)
+
+
+class PlanarConfig(PluginConfig):
+    plugin: Literal["planar"] = "planar"
+    width: int = Field(320, ge=16, le=4096)
+    height: int = Field(240, ge=16, le=4096)
+    fov_deg: float = Field(60.0, gt=1, lt=170, description="horizontal field of view")
+    texture: str = Field("default", description="'default' (procedural), 'plain:B,G,R', or a "
+                         "PNG/JPEG path (relative to the config file)")
+    target_size: tuple[float, float] = Field((0.5, 0.5), description="width, height (m)")
+    z0: float = Field(3.0, gt=0, description="template distance (m): alpha = z0^2/z^2")
+    trajectory: Trajectory = Field(default_factory=ApproachRecede)
+    joints: JointModel = Field(default_factory=JointModel)
+    kinematics: KinematicsConfig = Field(default_factory=KinematicsConfig)
+    background: Literal["wall", "uniform"] = "wall"
+    noise_std: float = Field(0.0, ge=0, description="Gaussian pixel noise (grey levels)")
+    blur_sigma: float = Field(0.0, ge=0, description="Gaussian blur (px)")
+    brightness: float = Field(1.0, gt=0, description="multiplies the rendered image")
+    seed: int = 0
+    physics_dt: float = Field(0.001, gt=0, le=0.05, description="joint integration step (s)")
+
+
+class KinematicJoints:
+    """Two joints integrated in time: first-order lag toward the command, bounded
+    acceleration and rate, hard position limits (velocity zeroed at a limit). Thread-safe, so
+    an emulator thread may command it while the loop thread advances it."""
+
+    def __init__(self, model: JointModel) -> None:
+        self.model = model
+        self.limits = model.limits()
+        self.q = np.radians(np.asarray(model.initial_deg, float))
+        self.qd = np.zeros(2)
+        self.cmd = np.zeros(2)
+        self._lock = threading.Lock()
+        self.stamp_ns = 0
+
+    def command(self, rates: JointRates) -> None:
+        with self._lock:
+            self.cmd = np.clip(rates.as_array(), -self.model.rate_max, self.model.rate_max)
+
+    def set_position(self, pan: float, tilt: float) -> None:
+        with self._lock:
+            self.q = np.clip([pan, tilt], self.limits.lower(), self.limits.upper())
+
+    def step(self, dt: float) -> None:
+        m = self.model
+        with self._lock:
+            target = self.cmd
+            if m.lag_s > 0:
+                target = self.qd + (self.cmd - self.qd) * min(1.0, dt / m.lag_s)
+            dv = np.clip(target - self.qd, -m.accel_max * dt, m.accel_max * dt)
+            self.qd = np.clip(self.qd + dv, -m.rate_max, m.rate_max)
+            q = self.q + self.qd * dt
+            lo, hi = self.limits.lower(), self.limits.upper()
+            hit = (q <= lo) | (q >= hi)
+            self.q = np.clip(q, lo, hi)
+            self.qd[hit & (np.sign(self.qd) == np.sign(q - 0.5 * (lo + hi)))] = 0.0
+
+    def state(self) -> JointState:
+        with self._lock:
+            return JointState(float(self.q[0]), float(self.q[1]), float(self.qd[0]),
+                              float(self.qd[1]), self.stamp_ns)
+
+
+class PlanarRig(Rig):
+    """The planar world: one camera, one pan-tilt, one target on a trajectory."""
+
+    Config = PlanarConfig
+    simulated = True
+
+    def __init__(self, config: PlanarConfig | None = None,
+                 context: BuildContext | None = None) -> None:
+        super().__init__(config or PlanarConfig(), context or BuildContext())
+        self.cfg: PlanarConfig = self.config  # type: ignore[assignment]
+        self._t0: float | None = None
+        self.t = 0.0
+        self._stamp_ns = 0
+        self._seq = 0
+        self._camera = PlanarCamera(self)
+        self._actuator = PlanarActuator(self)
+
+    # lifecycle ------------------------------------------------------------------------
+    def on_configure(self) -> None:
+        c = self.cfg
+        ctx: BuildContext = self.context
+        self.intr = Intrinsics.from_fov(c.width, c.height, c.fov_deg)
+        self.K = self.intr.K
+        self.kin = PanTiltKinematics(c.kinematics)
+        self.joints = KinematicJoints(c.joints)
+        self.texture = load_texture(c.texture, ctx.resolve)
+        self.bg_texture = background_texture(c.seed)
+        self._rng = np.random.default_rng(c.seed)
+        th, tw = self.texture.shape[:2]
+        w, h = c.target_size
+        # texture pixel (a, b) -> plane metric (X, Y); pixel edges at -0.5 and W-0.5
+        self.S = np.array([[w / tw, 0, -w / 2 + 0.5 * w / tw], [0, h / th, -h / 2 + 0.5 * h / th],
+                           [0, 0, 1]])
+        self.plane_corners = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2],
+                                       [-w / 2, h / 2]])
+        self.H_template = plane_homography(self.K, np.eye(3), np.array([0.0, 0.0, c.z0]))
+        self.template_corners = apply_h(self.H_template, self.plane_corners)
+        self.A0 = polygon_area(self.template_corners)
+
+    def camera(self) -> Camera:
+        return self._camera
+
+    def actuator(self) -> PanTiltActuator:
+        return self._actuator
+
+    # world ----------------------------------------------------------------------------
+    def advance_to(self, t: float) -> None:
+        if self._t0 is None:
+            self._t0 = t
+        target = t - self._t0
+        dt_max = self.cfg.physics_dt
+        while self.t < target - 1e-12:
+            dt = min(dt_max, target - self.t)
+            self.joints.step(dt)
+            self.t += dt
+        self.joints.stamp_ns = round(t * 1e9)
+        self._stamp_ns = round(t * 1e9)
+
+    def target_pose_world(self, t: float | None = None) -> tuple[FloatArray, FloatArray]:
+        return self.cfg.trajectory.pose(self.t if t is None else t)
+
+    def camera_pose(self) -> FloatArray:
+        st = self.joints.state()
+        return self.kin.camera_rotation(st.pan, st.tilt)
+
+    def _target_in_camera(self, R_wc: FloatArray, p: FloatArray, R_wt: FloatArray
+                          ) -> tuple[FloatArray, FloatArray]:
+        return R_wc.T @ R_wt, R_wc.T @ p
+
+    def truth_for(self, R_ct: FloatArray, t_ct: FloatArray) -> GroundTruth:
+        c = self.cfg
+        H_img = plane_homography(self.K, R_ct, t_ct)
+        corners_cam = self.plane_corners @ R_ct[:, :2].T + t_ct
+        in_front = bool(np.all(corners_cam[:, 2] > 1e-3))
+        corners = apply_h(H_img, self.plane_corners) if in_front else np.full((4, 2), np.nan)
+        if in_front:
+            cu, cv = polygon_centroid(corners)
+            area = polygon_area(corners)
+        else:
+            cu, cv, area = math.nan, math.nan, 0.0
+        visible = in_front and 0 <= cu < c.width and 0 <= cv < c.height
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R_ct, t_ct
+        return GroundTruth(
+            centroid=(cu - self.intr.cx, cv - self.intr.cy), depth=float(t_ct[2]),
+            alpha=float((c.z0 / t_ct[2]) ** 2) if t_ct[2] > 0 else math.nan,
+            alpha_raw=area / self.A0, corners=corners,
+            H=H_img @ np.linalg.inv(self.H_template), target_pose_cam=T, visible=visible)
+
+    def render(self, R_wc: FloatArray, p: FloatArray, R_wt: FloatArray, noise: bool = True
+               ) -> tuple[NDArray[np.uint8], GroundTruth]:
+        c = self.cfg
+        size = (c.width, c.height)
+        if c.background == "wall":
+            # a far wall at x = 12 m, 48 m x 36 m, facing the rig
+            R_bw = R_wc.T @ _R_FACING
+            t_bw = R_wc.T @ np.array([12.0, 0.0, 0.0])
+            bh, bw_ = self.bg_texture.shape[:2]
+            S_bg = np.array([[48.0 / bw_, 0, -24.0], [0, 36.0 / bh, -18.0], [0, 0, 1]])
+            H_bg = plane_homography(self.K, R_bw, t_bw) @ S_bg
+            img = cv2.warpPerspective(self.bg_texture, H_bg, size, flags=cv2.INTER_LINEAR,
+                                      borderMode=cv2.BORDER_CONSTANT, borderValue=(90, 80, 70))
+        else:
+            img = np.full((c.height, c.width, 3), (90, 80, 70), np.uint8)
+        R_ct, t_ct = self._target_in_camera(R_wc, p, R_wt)
+        truth = self.truth_for(R_ct, t_ct)
+        if np.isfinite(truth.corners).all():
+            H_tex = plane_homography(self.K, R_ct, t_ct) @ self.S
+            cv2.warpPerspective(self.texture, H_tex, size, dst=img, flags=cv2.INTER_LINEAR,
+                                borderMode=cv2.BORDER_TRANSPARENT)
+        if noise:
+            img = self._degrade(img)
+        return img, truth
+
+    def _degrade(self, img: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        c = self.cfg
+        if c.blur_sigma > 0:
+            img = cv2.GaussianBlur(img, (0, 0), c.blur_sigma)
+        if c.brightness != 1.0 or c.noise_std > 0:
+            f = img.astype(np.float32) * c.brightness
+            if c.noise_std > 0:
+                f += self._rng.normal(0, c.noise_std, img.shape).astype(np.float32)
+            img = np.clip(f + 0.5, 0, 255).astype(np.uint8)
+        return img
+
+    def capture(self) -> Frame:
+        p, R_wt = self.target_pose_world()
+        img, truth = self.render(self.camera_pose(), p, R_wt)
+        self._seq += 1
+        return Frame(img, self._stamp_ns, self._seq, self.intr, truth)
+
+    def template_view(self) -> TemplateView:
+        """The target head-on at ``z0`` on the optical axis of the camera at rest."""
+        if not hasattr(self, "intr"):
+            self.configure()
+        c = self.cfg
+        img, _ = self.render(self.kin.camera_rotation(0.0, 0.0), np.array([c.z0, 0.0, 0.0]),
+                             _R_FACING, noise=False)
+        return TemplateView(img, self.template_corners.copy(), self.intr, c.z0)
+
+
+class PlanarCamera(Camera):
+    """The rig's camera: renders the world at the rig's current time on each read."""
+
+    def __init__(self, rig: PlanarRig) -> None:
+        super().__init__(rig.config, rig.context)
+        self.rig = rig
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        return self.rig.intr
+
+    def on_configure(self) -> None:
+        if self.rig.lifecycle.value == "unconfigured":
+            self.rig.configure()
+
+    def on_read(self, timeout: float) -> Frame:
+        return self.rig.capture()
+
+
+class PlanarActuator(PanTiltActuator):
+    """The rig's pan-tilt: commands go to the kinematic joints, state comes from them."""
+
+    def __init__(self, rig: PlanarRig) -> None:
+        super().__init__(rig.config, rig.context)
+        self.rig = rig
+        self.fail_after: int | None = None  # fault injection for tests: raise on the Nth command
+        self.commands: list[JointRates] = []
+
+    @property
+    def limits(self) -> JointLimits:
+        return self.rig.joints.limits
+
+    def on_configure(self) -> None:
+        if self.rig.lifecycle.value == "unconfigured":
+            self.rig.configure()
+
+    def on_command(self, rates: JointRates) -> None:
+        if self.fail_after is not None and len(self.commands) >= self.fail_after:
+            raise DeviceError("planar actuator: injected fault")
+        self.commands.append(rates)
+        self.rig.joints.command(rates)
+
+    def on_deactivate(self) -> None:
+        self.commands.append(JointRates.zero())
+        self.rig.joints.command(JointRates.zero())
+
+    def on_state(self) -> JointState:
+        return self.rig.joints.state()

@@ -1,0 +1,91 @@
+"""Online statistics: Welford mean/std/min/max plus percentiles from a bounded window."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+
+
+class RunningStats:
+    """Welford's online mean and variance, min, max; p50/p99 over the last ``window`` samples."""
+
+    __slots__ = ("_m2", "_window", "count", "max", "mean", "min")
+
+    def __init__(self, window: int = 4096) -> None:
+        self.count = 0
+        self.mean = 0.0
+        self._m2 = 0.0
+        self.min = math.inf
+        self.max = -math.inf
+        self._window: deque[float] = deque(maxlen=window)
+
+    def add(self, x: float) -> None:
+        self.count += 1
+        d = x - self.mean
+        self.mean += d / self.count
+        self._m2 += d * (x - self.mean)
+        if x < self.min:
+            self.min = x
+        if x > self.max:
+            self.max = x
+        self._window.append(x)
+
+    @property
+    def std(self) -> float:
+        return math.sqrt(self._m2 / (self.count - 1)) if self.count > 1 else 0.0
+
+    def percentile(self, q: float) -> float:
+        if not self._window:
+            return math.nan
+        return float(np.percentile(np.fromiter(self._window, float), q))
+
+    def summary(self, scale: float = 1.0) -> dict[str, Any]:
+        if self.count == 0:
+            return {"count": 0, "mean": None, "std": None, "min": None, "max": None,
+                    "p50": None, "p99": None}
+        return {
+            "count": self.count, "mean": self.mean * scale, "std": self.std * scale,
+            "min": self.min * scale, "max": self.max * scale,
+            "p50": self.percentile(50) * scale, "p99": self.percentile(99) * scale,
+        }
+
+
+class StageTimer:
+    """Per-stage wall-time sections of one loop tick (after LeRobot's CycleTimer)."""
+
+    def __init__(self, stages: tuple[str, ...], window: int = 4096) -> None:
+        self.stats = {s: RunningStats(window) for s in stages}
+        self.last: dict[str, float] = dict.fromkeys(stages, 0.0)
+
+    @contextmanager
+    def section(self, stage: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            dt = time.perf_counter() - t0
+            self.last[stage] = dt
+            self.stats[stage].add(dt)
+
+    def summary_ms(self) -> dict[str, dict[str, Any]]:
+        return {s: st.summary(1e3) for s, st in self.stats.items()}
+
+
+def throttled(interval_s: float):  # type: ignore[no-untyped-def]
+    """A predicate that is true at most once per ``interval_s`` of wall time."""
+    last = [-math.inf]
+
+    def ready() -> bool:
+        now = time.monotonic()
+        if now - last[0] >= interval_s:
+            last[0] = now
+            return True
+        return False
+
+    return ready
