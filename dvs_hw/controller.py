@@ -34,7 +34,8 @@ class ControllerConfig(BaseModel):
     @model_validator(mode="after")
     def _check_bounds(self) -> ControllerConfig:
         if self.alpha_min >= self.alpha_max:
-            raise ValueError(f"alpha_min ({self.alpha_min}) must be below alpha_max ({self.alpha_max})")
+            raise ValueError(f"alpha_min ({self.alpha_min}) must be below alpha_max "
+                             f"({self.alpha_max})")
         if self.k_min > self.k_max:
             raise ValueError(f"k_min ({self.k_min}) must not exceed k_max ({self.k_max})")
         return self

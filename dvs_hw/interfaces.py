@@ -46,7 +46,7 @@ class State(enum.Enum):
     CLOSED = "closed"
 
 
-class Component(ABC):
+class Component(ABC):  # noqa: B024 - abstract by intent, hooks have defaults
     """Lifecycle and context-manager plumbing shared by cameras, actuators and trackers.
 
     ``Config`` is the plugin's pydantic model; the registry validates a config section against it
@@ -211,7 +211,7 @@ class Tracker(Component):
     @abstractmethod
     def on_update(self, frame: Frame) -> Track: ...
 
-    def reset(self) -> None:  # noqa: B027
+    def reset(self) -> None:
         """Forget motion history (after a long loss), keep the template."""
 
 
@@ -235,5 +235,5 @@ class Rig(Component):
         """The target head-on at its template distance, if the rig can render one."""
         return None
 
-    def advance_to(self, t: float) -> None:  # noqa: B027
+    def advance_to(self, t: float) -> None:
         """Advance the simulated world to time ``t`` (s)."""

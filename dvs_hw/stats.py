@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
 
@@ -77,7 +77,7 @@ class StageTimer:
         return {s: st.summary(1e3) for s, st in self.stats.items()}
 
 
-def throttled(interval_s: float):  # type: ignore[no-untyped-def]
+def throttled(interval_s: float) -> Callable[[], bool]:
     """A predicate that is true at most once per ``interval_s`` of wall time."""
     last = [-math.inf]
 

@@ -9,6 +9,7 @@ own horizontal axis (rad).
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Annotated, Literal
 
@@ -136,7 +137,7 @@ class Waypoints(_Traj):
     @model_validator(mode="after")
     def _sorted(self) -> Waypoints:
         ts = [p.t for p in self.points]
-        if any(b <= a for a, b in zip(ts, ts[1:], strict=False)):
+        if any(b <= a for a, b in itertools.pairwise(ts)):
             raise ValueError(f"waypoint times must increase strictly, got {ts}")
         return self
 

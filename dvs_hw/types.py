@@ -15,6 +15,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
+# uint8 by convention (HxWx3 BGR or HxW); typed loosely because OpenCV's stubs carry no dtype
+Image = NDArray[Any]
 
 
 @dataclass(frozen=True)
@@ -73,13 +75,13 @@ class Frame:
     mean drops. ``truth`` carries ground truth where the backend knows it (simulators).
     """
 
-    image: NDArray[np.uint8]
+    image: Image
     stamp_ns: int
     seq: int
     intrinsics: Intrinsics
     truth: GroundTruth | None = None
 
-    def gray(self) -> NDArray[np.uint8]:
+    def gray(self) -> Image:
         import cv2
 
         if self.image.ndim == 2:
@@ -122,16 +124,16 @@ class TemplateView:
     (optional) marks the target's pixels where the target is not the whole quadrilateral.
     """
 
-    image: NDArray[np.uint8]
+    image: Image
     corners: FloatArray
     intrinsics: Intrinsics
     z0: float = 1.0
-    mask: NDArray[np.uint8] | None = None
+    mask: Image | None = None
 
     def __post_init__(self) -> None:
         self.corners = np.asarray(self.corners, dtype=np.float64).reshape(4, 2)
 
-    def region_mask(self) -> NDArray[np.uint8]:
+    def region_mask(self) -> Image:
         """The target's pixels (255) in the template image."""
         import cv2
 
@@ -264,7 +266,8 @@ class JointLimits:
         return JointLimits(
             max(self.pan_min, other.pan_min), min(self.pan_max, other.pan_max),
             max(self.tilt_min, other.tilt_min), min(self.tilt_max, other.tilt_max),
-            min(self.pan_rate_max, other.pan_rate_max), min(self.tilt_rate_max, other.tilt_rate_max),
+            min(self.pan_rate_max, other.pan_rate_max),
+            min(self.tilt_rate_max, other.tilt_rate_max),
         )
 
 

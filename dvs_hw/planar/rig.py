@@ -14,7 +14,6 @@ from typing import Literal
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..context import BuildContext
@@ -27,6 +26,7 @@ from ..types import (
     FloatArray,
     Frame,
     GroundTruth,
+    Image,
     Intrinsics,
     JointLimits,
     JointRates,
@@ -205,7 +205,7 @@ class PlanarRig(Rig):
             H=H_img @ np.linalg.inv(self.H_template), target_pose_cam=T, visible=visible)
 
     def render(self, R_wc: FloatArray, p: FloatArray, R_wt: FloatArray, noise: bool = True
-               ) -> tuple[NDArray[np.uint8], GroundTruth]:
+               ) -> tuple[Image, GroundTruth]:
         c = self.cfg
         size = (c.width, c.height)
         if c.background == "wall":
@@ -229,7 +229,7 @@ class PlanarRig(Rig):
             img = self._degrade(img)
         return img, truth
 
-    def _degrade(self, img: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    def _degrade(self, img: Image) -> Image:
         c = self.cfg
         if c.blur_sigma > 0:
             img = cv2.GaussianBlur(img, (0, 0), c.blur_sigma)

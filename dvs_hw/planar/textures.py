@@ -8,10 +8,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
+
+from ..types import Image
 
 
-def default_target(size: int = 256, seed: int = 7) -> NDArray[np.uint8]:
+def default_target(size: int = 256, seed: int = 7) -> Image:
     """Orange board (hue 8-18 on OpenCV's 0-180 scale) with smooth blobs, discs and bars of
     varying value and saturation: rich texture for intensity alignment, one hue for segmentation.
     """
@@ -33,7 +34,7 @@ def default_target(size: int = 256, seed: int = 7) -> NDArray[np.uint8]:
     return cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)
 
 
-def background_texture(seed: int = 0, size: int = 512) -> NDArray[np.uint8]:
+def background_texture(seed: int = 0, size: int = 512) -> Image:
     """Blue-grey wall with a faint grid and low-contrast noise: visible motion, no orange."""
     rng = np.random.default_rng(seed + 1000)
     n = cv2.GaussianBlur(rng.random((size, size)).astype(np.float32), (0, 0), 6)
@@ -45,7 +46,7 @@ def background_texture(seed: int = 0, size: int = 512) -> NDArray[np.uint8]:
     return img
 
 
-def load_texture(spec: str, resolve: Callable[[str], Path]) -> NDArray[np.uint8]:
+def load_texture(spec: str, resolve: Callable[[str], Path]) -> Image:
     """'default', 'plain:B,G,R' or an image path; a clear error for anything else."""
     if spec == "default":
         return default_target()
@@ -55,7 +56,8 @@ def load_texture(spec: str, resolve: Callable[[str], Path]) -> NDArray[np.uint8]
             if len(bgr) != 3 or not all(0 <= x <= 255 for x in bgr):
                 raise ValueError
         except ValueError:
-            raise ValueError(f"texture {spec!r}: expected 'plain:B,G,R' with values 0-255") from None
+            raise ValueError(f"texture {spec!r}: expected 'plain:B,G,R' with values 0-255"
+                             ) from None
         return np.full((64, 64, 3), bgr, np.uint8)
     path = resolve(spec)
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)

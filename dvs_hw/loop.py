@@ -1,0 +1,420 @@
+"""The real-time servo loop: one tick reads a frame, tracks, controls, filters, commands.
+
+``Camera.read -> Tracker.update -> Controller.step -> Kinematics.to_joint -> Safety.filter ->
+PanTiltActuator.command``, at a fixed rate with absolute deadlines (``next += period``) or once
+per new frame. A late tick counts the periods it missed and skips past them (no burst of
+catch-up ticks). Every exit path (duration reached, Ctrl-C, SIGTERM, an exception in any
+plugin, a safety abort) sends a zero rate, deactivates the actuator and closes the record.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import signal
+import sys
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from .clock import Clock
+from .config import RunConfig
+from .controller import Controller
+from .interfaces import Camera, PanTiltActuator, Rig, Tracker
+from .kinematics import PanTiltKinematics
+from .record import Recorder
+from .safety import Safety
+from .stats import RunningStats, StageTimer, throttled
+from .types import Event, Frame, JointRates, TemplateView, Track
+
+log = logging.getLogger("dvs_hw.loop")
+STAGES = ("capture", "track", "control", "actuate")
+
+EXIT_OK = 0
+EXIT_FAULT = 3
+EXIT_ABORT = 4
+EXIT_SIGINT = 130
+EXIT_SIGTERM = 143
+
+
+class StopRequested(Exception):
+    """Raised inside the loop when a stop was asked for (signal or API)."""
+
+
+@dataclass
+class Devices:
+    camera: Camera
+    actuator: PanTiltActuator
+    tracker: Tracker
+    rig: Rig | None = None
+
+
+@dataclass
+class LoopOutcome:
+    reason: str = "completed"
+    exit_code: int = EXIT_OK
+    error: str | None = None
+    events: list[Event] = field(default_factory=list)
+
+
+class ServoLoop:
+    """Runs one servo session; see :meth:`run`."""
+
+    def __init__(self, cfg: RunConfig, devices: Devices, clock: Clock,
+                 recorder: Recorder | None = None, duration_s: float | None = None) -> None:
+        self.cfg = cfg
+        self.dev = devices
+        self.clock = clock
+        self.rec = recorder
+        self.duration_s = duration_s if duration_s is not None else cfg.loop.duration_s
+        self.period = 1.0 / cfg.loop.rate_hz
+        self.controller = Controller(cfg.controller)
+        self.kin = PanTiltKinematics(cfg.kinematics)
+        self.timer = StageTimer(STAGES, cfg.loop.stats_window)
+        w = cfg.loop.stats_window
+        self.period_stats = RunningStats(w)
+        self.period_error = RunningStats(w)
+        self.latency = RunningStats(w)
+        self.overhead = RunningStats(w)
+        self.tick_total = RunningStats(w)
+        self.overruns = 0
+        self.ticks = 0
+        self.frames = 0
+        self.lost = 0
+        self.no_frame = 0
+        self.servo_err: list[float] = []
+        self.tracker_err: list[float] = []
+        self.alpha_seen: list[float] = []
+        self.outcome = LoopOutcome()
+        self._stop: str | None = None
+        self._stop_code = EXIT_OK
+        self._warn = throttled(cfg.loop.warn_interval_s)
+        self._progress = throttled(1.0)
+        self._snap_times: list[float] = []
+        self._snap_dir: Path | None = None
+        self.snapshots: list[str] = []
+        self.safety: Safety | None = None
+        self.t_start = 0.0
+        self.t_end = 0.0
+        self.last_command: JointRates | None = None
+        self._last_period: float | None = None
+        self._last_latency = 0.0
+
+    # control from outside ---------------------------------------------------------------
+    def request_stop(self, reason: str, code: int = EXIT_OK) -> None:
+        if self._stop is None:
+            self._stop, self._stop_code = reason, code
+
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        name = signal.Signals(signum).name
+        if self._stop is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt  # a second Ctrl-C: leave now (finally still stops safely)
+        self.request_stop(f"{name} received", EXIT_SIGINT if signum == signal.SIGINT
+                          else EXIT_SIGTERM)
+
+    def event(self, kind: str, message: str, data: dict[str, Any] | None = None) -> None:
+        ev = Event(kind, self.clock.now_ns(), message, dict(data or {}))
+        self.outcome.events.append(ev)
+        if self.rec is not None:
+            self.rec.write("/event", ev.stamp_ns, ev.to_dict())
+        level = logging.WARNING if kind.startswith(("fault", "estop", "overrun")) else logging.INFO
+        log.log(level, "%s: %s", kind, message)
+
+    # lifecycle ----------------------------------------------------------------------------
+    def _template(self, first: Frame | None) -> TemplateView:
+        tc = self.cfg.template
+        if tc.source in ("auto", "rig") and self.dev.rig is not None:
+            tv = self.dev.rig.template_view()
+            if tv is not None:
+                return tv
+            if tc.source == "rig":
+                raise ValueError("template.source=rig but the rig cannot render a template view")
+        if tc.corners is None:
+            raise ValueError("template: no rig template view; set template.corners (TL, TR, BR,"
+                             " BL pixel corners of the target in the first frame)")
+        if first is None:
+            raise ValueError("template: no first frame")
+        return TemplateView(first.image, np.asarray(tc.corners, float), first.intrinsics, tc.z0)
+
+    def _start(self) -> None:
+        d = self.dev
+        if d.rig is not None:
+            d.rig.configure()
+        d.actuator.configure()
+        d.camera.configure()
+        self.safety = Safety(self.cfg.safety, d.actuator.limits)
+        d.camera.activate()
+        first = None
+        if self.cfg.template.source == "first_frame" or d.rig is None:
+            if d.rig is not None:
+                d.rig.advance_to(self.clock.now())
+            first = d.camera.read(self.cfg.loop.frame_timeout_s)
+        d.tracker.configure()
+        d.tracker.initialize(self._template(first))
+        d.tracker.activate()
+        d.actuator.activate()
+        self.event("start", f"loop started at {self.cfg.loop.rate_hz:g} Hz "
+                   f"({'simulated' if self.clock.simulated else 'wall'} clock)",
+                   {"rate_hz": self.cfg.loop.rate_hz, "law": self.cfg.controller.law,
+                    "k0": self.cfg.controller.k0})
+
+    def _safe_stop(self) -> None:
+        """Zero rate, deactivate, close; every step attempted whatever the others do."""
+        d = self.dev
+        now = self.clock.now_ns()
+        try:
+            d.actuator.stop()
+            self.last_command = JointRates.zero()
+            if self.rec is not None:
+                self.rec.write("/command/safe", now, {"pan": 0.0, "tilt": 0.0,
+                                                      "active": ["stop"]})
+        except Exception as e:
+            self.event("fault.stop", f"zero-rate command failed: {type(e).__name__}: {e}")
+        for comp in (d.actuator, d.tracker, d.camera, d.rig):
+            if comp is None:
+                continue
+            try:
+                comp.close()
+            except Exception as e:
+                self.event("fault.close", f"{comp.kind} {comp.name} close failed: "
+                           f"{type(e).__name__}: {e}")
+        self.event("stop", f"actuator stopped and deactivated ({self.outcome.reason})")
+
+    # the loop -----------------------------------------------------------------------------
+    def run(self) -> LoopOutcome:
+        main = threading.current_thread() is threading.main_thread()
+        old: dict[signal.Signals, Any] = {}
+        if main:
+            for s in (signal.SIGINT, signal.SIGTERM):
+                old[s] = signal.signal(s, self._on_signal)
+        try:
+            self._start()
+            self._loop()
+        except KeyboardInterrupt:
+            self.outcome.reason, self.outcome.exit_code = "SIGINT received", EXIT_SIGINT
+        except Exception as e:
+            who = _culprit(e)
+            self.outcome.reason = f"fault in {who}: {type(e).__name__}: {e}"
+            self.outcome.exit_code = EXIT_FAULT
+            self.outcome.error = traceback.format_exc()
+            self.event("fault", self.outcome.reason, {"traceback": self.outcome.error[-4000:]})
+        finally:
+            self.t_end = self.clock.now()
+            self._safe_stop()
+            if main:
+                for s, h in old.items():
+                    signal.signal(s, h)
+            if self._progress_shown:
+                sys.stderr.write("\n")
+        return self.outcome
+
+    _progress_shown = False
+
+    def _loop(self) -> None:
+        cfg = self.cfg
+        clock = self.clock
+        period = self.period
+        self.t_start = clock.now()
+        deadline = self.t_start
+        end = self.t_start + self.duration_s if self.duration_s else math.inf
+        if cfg.record.snapshots and self.duration_s:
+            n = cfg.record.snapshots
+            self._snap_times = [self.t_start + self.duration_s * (i + 0.5) / n for i in range(n)]
+        last_tick: float | None = None
+        frame_mode = cfg.loop.trigger == "frame" and not clock.simulated
+        while True:
+            if self._stop is not None:
+                self.outcome.reason, self.outcome.exit_code = self._stop, self._stop_code
+                return
+            if not frame_mode:
+                clock.sleep_until(deadline)
+            now = clock.now()
+            if now >= end - 1e-9:
+                self.outcome.reason = f"duration {self.duration_s:g} s reached"
+                return
+            if not frame_mode:
+                late = now - deadline
+                self.period_error.add(late)
+                if late >= period:
+                    missed = int(late // period)
+                    self.overruns += missed
+                    deadline += missed * period
+                    if self._warn():
+                        self.event("overrun", f"loop fell behind: skipped {missed} period(s); "
+                                   f"{self.overruns} in total", {"missed": missed,
+                                                                 "total": self.overruns})
+            if last_tick is not None:
+                self._last_period = now - last_tick
+                self.period_stats.add(self._last_period)
+            last_tick = now
+            t_tick = time.perf_counter()
+            self._tick(now, period)
+            total = time.perf_counter() - t_tick
+            self.tick_total.add(total)
+            last = self.timer.last
+            self.overhead.add(total - last["capture"] - last["track"] - last["actuate"])
+            self.ticks += 1
+            deadline += period
+            if cfg.loop.progress and self._progress():
+                self._show_progress(now)
+
+    def _tick(self, now: float, dt: float) -> None:
+        d = self.dev
+        safety = self.safety
+        assert safety is not None
+        now_ns = round(now * 1e9)
+        frame: Frame | None = None
+        track: Track | None = None
+        with self.timer.section("capture"):  # a simulated world steps here: it is the device
+            if d.rig is not None:
+                d.rig.advance_to(now)
+            try:
+                frame = d.camera.read(self.cfg.loop.frame_timeout_s)
+            except TimeoutError:
+                self.no_frame += 1
+        t_read = time.perf_counter()
+        if frame is not None:
+            safety.saw_frame(frame.stamp_ns)
+            self.frames += 1
+            with self.timer.section("track"):
+                track = d.tracker.update(frame)
+        else:
+            self.timer.last["track"] = 0.0
+        t0 = time.perf_counter()
+        state = d.actuator.state()
+        t_state = time.perf_counter() - t0
+        with self.timer.section("control"):
+            rates = self.controller.step(track, frame.intrinsics) if (
+                track is not None and frame is not None) else None
+            desired = self.kin.to_joint(rates, state) if rates is not None else None
+            ok = track is not None and track.ok
+            res = safety.filter(desired, state, now_ns, dt, ok)
+        t0 = time.perf_counter()
+        d.actuator.command(res.rates)
+        t_written = time.perf_counter()
+        self.last_command = res.rates
+        act = t_state + (t_written - t0)
+        self.timer.last["actuate"] = act
+        self.timer.stats["actuate"].add(act)
+        if frame is not None:
+            lat = (self.clock.now_ns() - frame.stamp_ns) * 1e-9 if not self.clock.simulated \
+                else t_written - t_read
+            self._last_latency = lat
+            self.latency.add(lat)
+        self._account(now_ns, frame, track, rates, desired, res, state)
+        if res.abort:
+            self.event("abort", res.abort)
+            self.request_stop(res.abort, EXIT_ABORT)
+
+    def _account(self, now_ns: int, frame: Frame | None, track: Track | None, rates: Any,
+                 desired: JointRates | None, res: Any, state: Any) -> None:
+        safety = self.safety
+        assert safety is not None
+        if track is not None and not track.ok:
+            self.lost += 1
+        truth = frame.truth if frame is not None else None
+        if truth is not None and truth.visible:
+            self.servo_err.append(math.hypot(*truth.centroid))
+            if track is not None and track.ok:
+                self.tracker_err.append(math.hypot(track.centroid[0] - truth.centroid[0],
+                                                   track.centroid[1] - truth.centroid[1]))
+        elif track is not None and track.ok:
+            self.servo_err.append(math.hypot(*track.centroid))
+        if track is not None and track.ok:
+            a = track.alpha(self.cfg.controller.alpha_source)
+            if math.isfinite(a):
+                self.alpha_seen.append(a)
+        for ev in safety.drain_events():
+            self.outcome.events.append(ev)
+            if self.rec is not None:
+                self.rec.write("/event", ev.stamp_ns, ev.to_dict())
+        if frame is not None and self._snap_times and now_ns * 1e-9 >= self._snap_times[0]:
+            self._snap_times.pop(0)
+            self._snapshot(frame, track)
+        rec = self.rec
+        if rec is None:
+            return
+        last = self.timer.last
+        rec.write("/tick", now_ns, {
+            "seq": self.ticks, "t": now_ns * 1e-9 - self.t_start,
+            "period_s": self._last_period, "missed": self.overruns,
+            "latency_ms": self._last_latency * 1e3 if frame is not None else None,
+            "stage_ms": {k: v * 1e3 for k, v in last.items()}})
+        if track is not None:
+            rec.write("/track", now_ns, track.to_dict())
+        raw: dict[str, Any] = {"hold": rates is None}
+        if rates is not None:
+            raw.update(omega_1=rates.omega_1, omega_2=rates.omega_2, gain=rates.gain,
+                       alpha=rates.alpha)
+        if desired is not None:
+            raw.update(pan=desired.pan, tilt=desired.tilt)
+        rec.write("/command/raw", now_ns, raw)
+        rec.write("/command/safe", now_ns, {"pan": res.rates.pan, "tilt": res.rates.tilt,
+                                            "active": list(res.active)})
+        rec.write("/joint_state", now_ns, {"pan": state.pan, "tilt": state.tilt,
+                                           "pan_rate": state.pan_rate,
+                                           "tilt_rate": state.tilt_rate})
+        if truth is not None:
+            rec.write("/truth", now_ns, truth.to_dict())
+        fe = self.cfg.record.frames_every
+        if frame is not None and fe and self.frames % fe == 1 % fe:
+            ok, buf = cv2.imencode(".jpg", frame.image,
+                                   [cv2.IMWRITE_JPEG_QUALITY, self.cfg.record.jpeg_quality])
+            if ok:
+                rec.write_frame(frame.stamp_ns, buf.tobytes())
+
+    def set_snapshot_dir(self, path: Path) -> None:
+        self._snap_dir = path
+
+    def _snapshot(self, frame: Frame, track: Track | None) -> None:
+        if self._snap_dir is None:
+            return
+        img = frame.image.copy() if frame.image.ndim == 3 else cv2.cvtColor(
+            frame.image, cv2.COLOR_GRAY2BGR)
+        intr = frame.intrinsics
+        c = (round(intr.cx), round(intr.cy))
+        cv2.drawMarker(img, c, (255, 255, 255), cv2.MARKER_CROSS, 20, 1)
+        if track is not None and track.ok:
+            p = (round(track.centroid[0] + intr.cx), round(track.centroid[1] + intr.cy))
+            cv2.circle(img, p, 4, (0, 255, 0), 2)
+            if track.corners is not None:
+                cv2.polylines(img, [np.round(track.corners).astype(np.int32).reshape(-1, 1, 2)],
+                              True, (0, 255, 0), 1)
+        t = frame.stamp_ns * 1e-9 - self.t_start
+        cv2.putText(img, f"t={t:.1f}s", (5, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                    (255, 255, 255), 1, cv2.LINE_AA)
+        self._snap_dir.mkdir(parents=True, exist_ok=True)
+        path = self._snap_dir / f"snapshot-{len(self.snapshots):02d}-t{t:05.1f}.png"
+        cv2.imwrite(str(path), img)
+        self.snapshots.append(str(path))
+
+    def _show_progress(self, now: float) -> None:
+        t = now - self.t_start
+        total = f"/{self.duration_s:g}" if self.duration_s else ""
+        err = self.servo_err[-1] if self.servo_err else float("nan")
+        line = (f"t={t:6.1f}{total} s  ticks={self.ticks}  err={err:6.1f} px  "
+                f"lost={self.lost}  overruns={self.overruns}")
+        if sys.stderr.isatty():
+            sys.stderr.write("\r" + line)
+            self._progress_shown = True
+        elif int(t) % 5 == 0:
+            sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+
+def _culprit(e: BaseException) -> str:
+    """Which plugin raised: the module of the innermost frame outside the core's loop."""
+    tb = e.__traceback__
+    mod = "?"
+    while tb is not None:
+        name = tb.tb_frame.f_globals.get("__name__", "?")
+        if name not in ("dvs_hw.loop", "dvs_hw.interfaces"):
+            mod = name
+        tb = tb.tb_next
+    return mod

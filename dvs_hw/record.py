@@ -1,0 +1,149 @@
+"""The run record: an MCAP file of JSON messages with JSON schemas (Foxglove opens it).
+
+Channels: ``/tick``, ``/track``, ``/command/raw`` (before safety), ``/command/safe`` (sent),
+``/joint_state``, ``/truth``, ``/event``, ``/stats`` and optional ``/frame`` (JPEG,
+``foxglove.CompressedImage``). Messages are queued to a writer thread, so JSON encoding and file
+I/O stay off the control loop's hot path; :meth:`Recorder.close` drains the queue and writes the
+MCAP summary, and the loop calls it on every exit path (Ctrl-C, SIGTERM, plugin exception).
+Chunks are small, so even a killed process leaves most of the run readable.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import queue
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from mcap.writer import CompressionType, Writer
+
+_NUM = {"type": ["number", "null"]}
+_SCHEMAS: dict[str, dict[str, Any]] = {
+    "/tick": {"seq": {"type": "integer"}, "t": {"type": "number"},
+              "period_s": _NUM, "missed": {"type": "integer"},
+              "stage_ms": {"type": "object"}, "latency_ms": _NUM},
+    "/track": {"ok": {"type": "boolean"}, "x_c": _NUM, "y_c": _NUM, "alpha_raw": _NUM,
+               "alpha_rectified": _NUM, "quality": _NUM, "time_ms": _NUM,
+               "reason": {"type": "string"}},
+    "/command/raw": {"omega_1": _NUM, "omega_2": _NUM, "gain": _NUM, "alpha": _NUM,
+                     "pan": _NUM, "tilt": _NUM, "hold": {"type": "boolean"}},
+    "/command/safe": {"pan": _NUM, "tilt": _NUM, "active": {"type": "array"}},
+    "/joint_state": {"pan": _NUM, "tilt": _NUM, "pan_rate": _NUM, "tilt_rate": _NUM},
+    "/truth": {"centroid": {"type": "array"}, "depth": _NUM, "alpha": _NUM,
+               "alpha_raw": _NUM, "visible": {"type": "boolean"}},
+    "/event": {"kind": {"type": "string"}, "stamp_ns": {"type": "integer"},
+               "message": {"type": "string"}, "data": {"type": "object"}},
+    "/stats": {"final": {"type": "boolean"}},
+}
+_FRAME_SCHEMA = {
+    "title": "foxglove.CompressedImage", "type": "object",
+    "properties": {
+        "timestamp": {"type": "object", "properties": {"sec": {"type": "integer"},
+                                                       "nsec": {"type": "integer"}}},
+        "frame_id": {"type": "string"},
+        "data": {"type": "string", "contentEncoding": "base64"},
+        "format": {"type": "string"},
+    },
+}
+_STOP = object()
+
+
+class Recorder:
+    """Writes messages to ``path`` from a background thread."""
+
+    def __init__(self, path: str | Path, t0_ns: int = 0) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = self.path.open("wb")
+        self._w = Writer(self._f, chunk_size=64 * 1024, compression=CompressionType.ZSTD)
+        self._w.start(profile="", library="dvs-hw")
+        self._channels: dict[str, int] = {}
+        self._q: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._epoch_offset = time.time_ns() - t0_ns
+        self.count = 0
+        self.error: BaseException | None = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name="dvs-hw-recorder", daemon=True)
+        self._thread.start()
+
+    def write(self, topic: str, stamp_ns: int, msg: dict[str, Any]) -> None:
+        if not self._closed:
+            self._q.put((topic, stamp_ns, msg))
+
+    def write_frame(self, stamp_ns: int, jpeg: bytes) -> None:
+        sec, nsec = divmod(stamp_ns + self._epoch_offset, 1_000_000_000)
+        self.write("/frame", stamp_ns, {"timestamp": {"sec": sec, "nsec": nsec},
+                                        "frame_id": "camera", "format": "jpeg",
+                                        "data": base64.b64encode(jpeg).decode()})
+
+    def _channel(self, topic: str) -> int:
+        cid = self._channels.get(topic)
+        if cid is None:
+            if topic == "/frame":
+                schema = _FRAME_SCHEMA
+                name = "foxglove.CompressedImage"
+            else:
+                props = _SCHEMAS.get(topic, {})
+                name = "dvs_hw." + topic.strip("/").replace("/", "_")
+                schema = {"title": name, "type": "object", "properties": props}
+            sid = self._w.register_schema(name=name, encoding="jsonschema",
+                                          data=json.dumps(schema).encode())
+            cid = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            self._channels[topic] = cid
+        return cid
+
+    def _run(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is _STOP:
+                return
+            topic, stamp_ns, msg = item
+            try:
+                t = stamp_ns + self._epoch_offset
+                self._w.add_message(self._channel(topic), log_time=t, publish_time=t,
+                                    data=json.dumps(msg, default=_json_default).encode())
+                self.count += 1
+            except BaseException as e:  # keep draining; report at close
+                self.error = e
+
+    def close(self) -> None:
+        """Drain, write the MCAP summary and footer, close the file. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._q.put(_STOP)
+        self._thread.join()
+        try:
+            self._w.finish()
+        finally:
+            self._f.close()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _json_default(o: Any) -> Any:
+    import numpy as np
+
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, np.generic):
+        return o.item()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def read_record(path: str | Path) -> Iterator[tuple[str, int, dict[str, Any]]]:
+    """Yield (topic, log_time_ns, message) from a record, in file order."""
+    from mcap.reader import make_reader
+
+    with Path(path).open("rb") as f:
+        reader = make_reader(f)
+        for _schema, channel, message in reader.iter_messages(log_time_order=False):
+            yield channel.topic, message.log_time, json.loads(message.data)

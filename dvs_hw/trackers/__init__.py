@@ -1,0 +1,1 @@
+"""Built-in trackers (OpenCV only), registered through entry points like any plugin."""
