@@ -126,7 +126,8 @@ class Safety:
         v = np.zeros(2) if lost else desired.as_array()  # type: ignore[union-attr]
         if lost:
             active.append("target_lost")
-            lost_for = (now_ns - (self._lost_since_ns or now_ns)) * 1e-9
+            since = self._lost_since_ns if self._lost_since_ns is not None else now_ns
+            lost_for = (now_ns - since) * 1e-9
             if self.config.on_lost == "abort" and lost_for >= self.config.lost_abort_s:
                 abort = f"target lost for {lost_for:.2f} s (safety.on_lost=abort)"
 
