@@ -12,6 +12,7 @@ clamped at ``min_singular`` to bound the pan rate near the singularity.
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import numpy as np
@@ -30,6 +31,19 @@ def rotation(axis: FloatArray, angle: float) -> FloatArray:
     a = a / np.linalg.norm(a)
     k = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
     return np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * (k @ k)
+
+
+def _dot(u: tuple[float, ...], v: tuple[float, ...]) -> float:
+    return u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+
+
+def _rotv(k: tuple[float, ...], angle: float, v: tuple[float, ...]) -> tuple[float, ...]:
+    """Rodrigues: ``v`` rotated about unit axis ``k`` by ``angle``, in plain floats."""
+    c, s = math.cos(angle), math.sin(angle)
+    kxv = (k[1] * v[2] - k[2] * v[1], k[2] * v[0] - k[0] * v[2], k[0] * v[1] - k[1] * v[0])
+    kv = (1 - c) * _dot(k, v)
+    return (v[0] * c + kxv[0] * s + k[0] * kv, v[1] * c + kxv[1] * s + k[1] * kv,
+            v[2] * c + kxv[2] * s + k[2] * kv)
 
 
 class KinematicsConfig(BaseModel):
@@ -70,6 +84,10 @@ class PanTiltKinematics:
         self._a_pan = np.asarray(c.pan_axis)
         self._a_tilt = np.asarray(c.tilt_axis)
         self._R_tc = np.asarray(c.camera_rotation, float)  # R_link_cam
+        self._a_pan_t = tuple(float(x) for x in self._a_pan)
+        self._a_tilt_t = tuple(float(x) for x in self._a_tilt)
+        self._cam_x = tuple(float(x) for x in self._R_tc[:, 0])
+        self._cam_y = tuple(float(x) for x in self._R_tc[:, 1])
 
     def camera_rotation(self, pan: float, tilt: float) -> FloatArray:
         """R_base_cam: columns are the camera axes in base coordinates."""
@@ -81,13 +99,27 @@ class PanTiltKinematics:
         R_bc = R_bp @ rotation(self._a_tilt, tilt) @ self._R_tc
         return np.column_stack([R_bc.T @ self._a_pan, R_bc.T @ (R_bp @ self._a_tilt)])
 
+    def _block(self, pan: float, tilt: float) -> tuple[float, float, float, float]:
+        """Rows 0-1 of the Jacobian as (a, b, c, d) = [[a, b], [c, d]], in plain floats: this
+        runs every tick, where numpy's per-call overhead on 3-vectors would dominate."""
+        # camera axes x, y in base coordinates: R_bp R_pt (R_tc e_x), R_bp R_pt (R_tc e_y)
+        ap, at = self._a_pan_t, self._a_tilt_t
+        cx = _rotv(ap, pan, _rotv(at, tilt, self._cam_x))
+        cy = _rotv(ap, pan, _rotv(at, tilt, self._cam_y))
+        at_b = _rotv(ap, pan, at)  # tilt axis in base coordinates
+        return (_dot(cx, ap), _dot(cx, at_b), _dot(cy, ap), _dot(cy, at_b))
+
     def to_joint(self, rates: CameraRates, state: JointState) -> JointRates:
-        w = np.array([rates.omega_1, rates.omega_2])
+        w1, w2 = rates.omega_1, rates.omega_2
         q = (state.pan, state.tilt) if self.config.mode == "jacobian" else (0.0, 0.0)
-        A = self.jacobian(*q)[:2, :]
-        U, s, Vt = np.linalg.svd(A)
-        s = np.maximum(s, self.config.min_singular)
-        qdot = Vt.T @ ((U.T @ w) / s)
+        a, b, c, d = self._block(*q)
+        det = a * d - b * c
+        s_min = self.config.min_singular
+        if abs(det) >= s_min:  # columns are at most unit length, so both singular values >= s_min
+            return JointRates((d * w1 - b * w2) / det, (-c * w1 + a * w2) / det)
+        A = np.array([[a, b], [c, d]])
+        U, sv, Vt = np.linalg.svd(A)
+        qdot = Vt.T @ ((U.T @ np.array([w1, w2])) / np.maximum(sv, s_min))
         return JointRates(float(qdot[0]), float(qdot[1]))
 
     def to_camera(self, rates: JointRates, state: JointState) -> FloatArray:

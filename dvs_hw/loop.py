@@ -232,6 +232,9 @@ class ServoLoop:
             if self._stop is not None:
                 self.outcome.reason, self.outcome.exit_code = self._stop, self._stop_code
                 return
+            if self.rec is not None:  # encode the record in the idle time before the deadline
+                self.rec.pump(None if clock.simulated else
+                              time.perf_counter() + (deadline - clock.now()) - 0.001)
             if not frame_mode:
                 clock.sleep_until(deadline)
             now = clock.now()

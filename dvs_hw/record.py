@@ -2,19 +2,20 @@
 
 Channels: ``/tick``, ``/track``, ``/command/raw`` (before safety), ``/command/safe`` (sent),
 ``/joint_state``, ``/truth``, ``/event``, ``/stats`` and optional ``/frame`` (JPEG,
-``foxglove.CompressedImage``). Messages are queued to a writer thread, so JSON encoding and file
-I/O stay off the control loop's hot path; :meth:`Recorder.close` drains the queue and writes the
-MCAP summary, and the loop calls it on every exit path (Ctrl-C, SIGTERM, plugin exception).
-Chunks are small, so even a killed process leaves most of the run readable.
+``foxglove.CompressedImage``). Messages are queued by the loop (an append) and encoded in the loop's idle time
+before each deadline (:meth:`Recorder.pump`), in the loop's own thread: a writer thread would
+hold the GIL while the loop wants to wake up, and that shows as period jitter of up to the
+interpreter's switch interval. :meth:`Recorder.close` drains the queue and writes the MCAP
+summary; the loop calls it on every exit path (Ctrl-C, SIGTERM, plugin exception). Chunks are
+small, so even a killed process leaves most of the run readable.
 """
 
 from __future__ import annotations
 
 import base64
 import json
-import queue
-import threading
 import time
+from collections import deque
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -49,30 +50,50 @@ _FRAME_SCHEMA = {
         "format": {"type": "string"},
     },
 }
-_STOP = object()
 
 
 class Recorder:
-    """Writes messages to ``path`` from a background thread."""
+    """Writes messages to ``path``; queued by :meth:`write`, encoded by :meth:`pump`.
 
-    def __init__(self, path: str | Path, t0_ns: int = 0) -> None:
+    ``max_pending``: past this many queued messages, :meth:`write` encodes at once (a loop
+    with no idle time must not grow the queue without bound)."""
+
+    def __init__(self, path: str | Path, t0_ns: int = 0, max_pending: int = 20000) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = self.path.open("wb")
         self._w = Writer(self._f, chunk_size=64 * 1024, compression=CompressionType.ZSTD)
         self._w.start(profile="", library="dvs-hw")
         self._channels: dict[str, int] = {}
-        self._q: queue.SimpleQueue[Any] = queue.SimpleQueue()
+        self._q: deque[tuple[str, int, dict[str, Any]]] = deque()
         self._epoch_offset = time.time_ns() - t0_ns
+        self.max_pending = max_pending
         self.count = 0
         self.error: BaseException | None = None
         self._closed = False
-        self._thread = threading.Thread(target=self._run, name="dvs-hw-recorder", daemon=True)
-        self._thread.start()
+
+    @property
+    def pending(self) -> int:
+        return len(self._q)
 
     def write(self, topic: str, stamp_ns: int, msg: dict[str, Any]) -> None:
-        if not self._closed:
-            self._q.put((topic, stamp_ns, msg))
+        if self._closed:
+            return
+        self._q.append((topic, stamp_ns, msg))
+        if len(self._q) > self.max_pending:
+            self.pump(None, limit=len(self._q) - self.max_pending // 2)
+
+    def pump(self, until: float | None = None, limit: int | None = None) -> int:
+        """Encode queued messages until ``time.perf_counter()`` reaches ``until`` (None: no
+        time limit), at most ``limit`` of them; returns how many were written."""
+        n = 0
+        q = self._q
+        while q and (limit is None or n < limit):
+            if until is not None and time.perf_counter() >= until:
+                break
+            self._encode(*q.popleft())
+            n += 1
+        return n
 
     def write_frame(self, stamp_ns: int, jpeg: bytes) -> None:
         sec, nsec = divmod(stamp_ns + self._epoch_offset, 1_000_000_000)
@@ -96,28 +117,22 @@ class Recorder:
             self._channels[topic] = cid
         return cid
 
-    def _run(self) -> None:
-        while True:
-            item = self._q.get()
-            if item is _STOP:
-                return
-            topic, stamp_ns, msg = item
-            try:
-                t = stamp_ns + self._epoch_offset
-                self._w.add_message(self._channel(topic), log_time=t, publish_time=t,
-                                    data=json.dumps(msg, default=_json_default).encode())
-                self.count += 1
-            except BaseException as e:  # keep draining; report at close
-                self.error = e
+    def _encode(self, topic: str, stamp_ns: int, msg: dict[str, Any]) -> None:
+        try:
+            t = stamp_ns + self._epoch_offset
+            self._w.add_message(self._channel(topic), log_time=t, publish_time=t,
+                                data=json.dumps(msg, default=_json_default).encode())
+            self.count += 1
+        except Exception as e:  # one bad message must not lose the record; reported at close
+            self.error = e
 
     def close(self) -> None:
         """Drain, write the MCAP summary and footer, close the file. Idempotent."""
         if self._closed:
             return
         self._closed = True
-        self._q.put(_STOP)
-        self._thread.join()
         try:
+            self.pump(None)
             self._w.finish()
         finally:
             self._f.close()

@@ -39,6 +39,14 @@ class SafetyConfig(BaseModel):
                                 " the run")
 
 
+def _bound(v: float, q: float, lo: float, hi: float, dt: float) -> float:
+    if q < lo:
+        return max(v, 0.0)
+    if q > hi:
+        return min(v, 0.0)
+    return min(max(v, (lo - q) / dt), (hi - q) / dt)
+
+
 @dataclass
 class SafetyResult:
     rates: JointRates
@@ -74,11 +82,11 @@ class Safety:
                                  " below its max")
             lim = lim.intersect(JointLimits(a, b, d, e, math.inf, math.inf))
         m = math.radians(c.limit_margin_deg)
-        self.lower = lim.lower() + m
-        self.upper = lim.upper() - m
-        self.rate_max = lim.rate_max()
-        self.accel_max = np.asarray(c.accel_max, float)
-        self.last = np.zeros(2)
+        self._lower = (lim.pan_min + m, lim.tilt_min + m)
+        self._upper = (lim.pan_max - m, lim.tilt_max - m)
+        self._rate_max = (lim.pan_rate_max, lim.tilt_rate_max)
+        self._accel_max = (float(c.accel_max[0]), float(c.accel_max[1]))
+        self._last = (0.0, 0.0)
         self._episodes: dict[str, _Episode] = {}
         self._last_frame_ns: int | None = None
         self._last_track_ns: int | None = None
@@ -88,6 +96,8 @@ class Safety:
     def _note(self, kind: str, now_ns: int, active: bool, message: str = "",
               data: dict[str, object] | None = None) -> None:
         ep = self._episodes.get(kind)
+        if not active and ep is None:
+            return
         if active and ep is None:
             self._episodes[kind] = _Episode(now_ns, 1)
             self.counts[kind] = self.counts.get(kind, 0) + 1
@@ -111,61 +121,63 @@ class Safety:
     # the filter -----------------------------------------------------------------------
     def filter(self, desired: JointRates | None, state: JointState, now_ns: int, dt: float,
                track_ok: bool) -> SafetyResult:
-        """``desired`` None means the controller has nothing to say (lost target): hold."""
+        """``desired`` None means the controller has nothing to say (lost target): hold.
+
+        Plain floats, not numpy: on 2-vectors numpy's call overhead would dominate the tick."""
         active: list[str] = []
         abort = None
         if track_ok:
             self._last_track_ns = now_ns
-            if self._lost_since_ns is not None:
-                self._lost_since_ns = None
+            self._lost_since_ns = None
         elif self._lost_since_ns is None:
             self._lost_since_ns = now_ns
 
         lost = desired is None or not track_ok
         self._note("target_lost", now_ns, lost, "target lost: holding (zero rate)")
-        v = np.zeros(2) if lost else desired.as_array()  # type: ignore[union-attr]
-        if lost:
+        if lost or desired is None:
+            v0, v1 = 0.0, 0.0
             active.append("target_lost")
             since = self._lost_since_ns if self._lost_since_ns is not None else now_ns
             lost_for = (now_ns - since) * 1e-9
             if self.config.on_lost == "abort" and lost_for >= self.config.lost_abort_s:
                 abort = f"target lost for {lost_for:.2f} s (safety.on_lost=abort)"
+        else:
+            v0, v1 = desired.pan, desired.tilt
 
         # 1. rate limit, direction-preserving
-        over = np.max(np.abs(v) / self.rate_max)
-        tripped = bool(over > 1.0)
+        rm0, rm1 = self._rate_max
+        over = max(abs(v0) / rm0, abs(v1) / rm1)
+        tripped = over > 1.0
         if tripped:
-            v = v / over
+            v0, v1 = v0 / over, v1 / over
             active.append("rate_limit")
         self._note("rate_limit", now_ns, tripped, f"rate limited by factor {over:.3g}",
-                   {"factor": float(over)})
+                   {"factor": over})
 
-        # 2. acceleration limit: scale the change
+        # 2. acceleration limit: scale the change, so its direction holds
         if dt > 0:
-            dv = v - self.last
-            a_over = np.max(np.abs(dv) / (self.accel_max * dt))
-            tripped = bool(a_over > 1.0)
+            l0, l1 = self._last
+            d0, d1 = v0 - l0, v1 - l1
+            a_over = max(abs(d0) / (self._accel_max[0] * dt), abs(d1) / (self._accel_max[1] * dt))
+            tripped = a_over > 1.0
             if tripped:
-                v = self.last + dv / a_over
+                v0, v1 = l0 + d0 / a_over, l1 + d1 / a_over
                 active.append("accel_limit")
             self._note("accel_limit", now_ns, tripped, f"acceleration limited by {a_over:.3g}",
-                       {"factor": float(a_over)})
+                       {"factor": a_over})
 
-        # 3. position-aware bound
-        q = state.position()
+        # 3. position-aware bound: never cross a soft limit within one period; outside a
+        #    limit (after a config change), only motion back inside is allowed
         if dt > 0:
-            lo = (self.lower - q) / dt
-            hi = (self.upper - q) / dt
-            clamped = np.clip(v, np.minimum(lo, 0.0), np.maximum(hi, 0.0))
-            # inside the limits: never cross within one period; outside: only move back in
-            clamped = np.where(q < self.lower, np.maximum(v, 0.0),
-                               np.where(q > self.upper, np.minimum(v, 0.0), clamped))
-            tripped = bool(np.any(np.abs(clamped - v) > 1e-12))
+            q0, q1 = state.pan, state.tilt
+            c0 = _bound(v0, q0, self._lower[0], self._upper[0], dt)
+            c1 = _bound(v1, q1, self._lower[1], self._upper[1], dt)
+            tripped = c0 != v0 or c1 != v1
             if tripped:
-                v = clamped
+                v0, v1 = c0, c1
                 active.append("position_limit")
             self._note("position_limit", now_ns, tripped, "joint at its soft limit",
-                       {"q": q.tolist()})
+                       {"q": [q0, q1]})
 
         # 4. watchdog: stale frame or stale track -> zero
         stale_frame = (self._last_frame_ns is None
@@ -174,14 +186,18 @@ class Safety:
                        and (now_ns - self._last_track_ns) * 1e-9 > self.config.track_timeout_s)
         tripped = stale_frame or stale_track
         if tripped:
-            v = np.zeros(2)
+            v0, v1 = 0.0, 0.0
             active.append("watchdog")
         self._note("watchdog", now_ns, tripped,
                    "no fresh frame" if stale_frame else "no fresh track", {})
 
-        self.last = v
-        return SafetyResult(JointRates.from_array(v), tuple(active), abort)
+        self._last = (v0, v1)
+        return SafetyResult(JointRates(v0, v1), tuple(active), abort)
+
+    @property
+    def last(self) -> FloatArray:
+        return np.array(self._last)
 
     def reset_motion(self, rates: FloatArray | None = None) -> None:
         """After an external stop, the next acceleration limit starts from ``rates``."""
-        self.last = np.zeros(2) if rates is None else np.asarray(rates, float)
+        self._last = (0.0, 0.0) if rates is None else (float(rates[0]), float(rates[1]))

@@ -50,7 +50,7 @@ def test_wrong_type_names_the_key_and_the_value(base_cfg, tmp_path):
 
 def test_bad_literal_lists_choices(base_cfg):
     base_cfg["controller"]["law"] = "magic"
-    with pytest.raises(ConfigError, match="depth_invariant.*constant.*'magic'"):
+    with pytest.raises(ConfigError, match=r"depth_invariant.*constant.*'magic'"):
         parse_config(base_cfg)
 
 
