@@ -2,12 +2,14 @@
 
 Channels: ``/tick``, ``/track``, ``/command/raw`` (before safety), ``/command/safe`` (sent),
 ``/joint_state``, ``/truth``, ``/event``, ``/stats`` and optional ``/frame`` (JPEG,
-``foxglove.CompressedImage``). Messages are queued by the loop (an append) and encoded in the loop's idle time
-before each deadline (:meth:`Recorder.pump`), in the loop's own thread: a writer thread would
-hold the GIL while the loop wants to wake up, and that shows as period jitter of up to the
-interpreter's switch interval. :meth:`Recorder.close` drains the queue and writes the MCAP
-summary; the loop calls it on every exit path (Ctrl-C, SIGTERM, plugin exception). Chunks are
-small, so even a killed process leaves most of the run readable.
+``foxglove.CompressedImage``).
+
+Messages are queued by the loop (an append) and encoded in the loop's idle time before each
+deadline (:meth:`Recorder.pump`), in the loop's own thread: a writer thread would hold the GIL
+when the loop wants to wake up, which shows as period jitter of up to the interpreter's switch
+interval. :meth:`Recorder.close` drains the queue and writes the MCAP summary; the loop calls it
+on every exit path (Ctrl-C, SIGTERM, plugin exception). Chunks are small, so even a killed
+process leaves most of the run readable.
 """
 
 from __future__ import annotations
