@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -130,3 +131,20 @@ def test_fixed_rate_on_sim_clock_is_deterministic(base_cfg):
     a = run_loop(parse_config(base_cfg), duration_s=2.0)["tracking"]["centroid_error_px"]
     b = run_loop(parse_config(base_cfg), duration_s=2.0)["tracking"]["centroid_error_px"]
     assert a == b and math.isfinite(a["rms"])
+
+
+def test_paper_claim_near_far_ratio(tmp_path):
+    """Fig. 6: same K0 at 3 m; the depth-invariant law's near/far error ratio stays near 1."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    tool = Path(__file__).resolve().parents[1] / "tools" / "exp_depth_invariance.py"
+    r = subprocess.run([sys.executable, str(tool), "--out", str(tmp_path / "fig6")],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    assert res["depth_invariant"]["ratio"] < 1.5
+    assert res["constant"]["ratio"] > 2.5
+    assert res["depth_invariant"]["lost"] == 0 and res["constant"]["lost"] == 0
+    assert (tmp_path / "fig6.csv").exists()
