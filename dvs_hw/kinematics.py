@@ -54,8 +54,8 @@ class KinematicsConfig(BaseModel):
     pan_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
     tilt_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)
     camera_rotation: tuple[tuple[float, float, float], ...] = Field(
-        X_FORWARD_Z_UP, description="rows of the 3x3 rotation tilt-link -> camera: row i is "
-        "tilt-link axis i in camera coordinates (default: x forward, z up)")
+        X_FORWARD_Z_UP, description="R_link_cam row by row: its columns are the camera's "
+        "x, y, z axes in tilt-link coordinates (default: link x forward, y left, z up)")
     min_singular: float = Field(0.1, gt=0, le=1, description="bound on |cos(tilt)| (singularity)")
 
     @field_validator("pan_axis", "tilt_axis")
