@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,9 +27,10 @@ import numpy as np
 from .clock import Clock
 from .config import RunConfig
 from .controller import Controller
-from .interfaces import Camera, PanTiltActuator, Rig, Tracker
+from .interfaces import Camera, Component, PanTiltActuator, Rig, Tracker
 from .kinematics import PanTiltKinematics
 from .record import Recorder
+from .registry import PluginError
 from .safety import Safety
 from .stats import RunningStats, StageTimer, throttled
 from .types import Event, Frame, JointRates, TemplateView, Track
@@ -105,6 +107,7 @@ class ServoLoop:
         self.last_command: JointRates | None = None
         self._last_period: float | None = None
         self._last_latency = 0.0
+        self._stats_requested = False
 
     # control from outside ---------------------------------------------------------------
     def request_stop(self, reason: str, code: int = EXIT_OK) -> None:
@@ -117,6 +120,18 @@ class ServoLoop:
             raise KeyboardInterrupt  # a second Ctrl-C: leave now (finally still stops safely)
         self.request_stop(f"{name} received", EXIT_SIGINT if signum == signal.SIGINT
                           else EXIT_SIGTERM)
+
+    def _on_stats_signal(self, _signum: int, _frame: object) -> None:
+        """SIGUSR1: print the statistics so far (``kill -USR1 <pid>``)."""
+        self._stats_requested = True
+
+    def stats_line(self) -> str:
+        st = self.timer.summary_ms()
+        pe = self.period_error.summary(1e3)
+        return (f"[stats] ticks={self.ticks} overruns={self.overruns} period_err_ms "
+                f"p50={pe['p50'] or 0:.3f} p99={pe['p99'] or 0:.3f} | " + " ".join(
+                    f"{k}={v['p50'] or 0:.3f}/{v['p99'] or 0:.3f}" for k, v in st.items())
+                + f" ms (p50/p99) | lost={self.lost}")
 
     def event(self, kind: str, message: str, data: dict[str, Any] | None = None) -> None:
         ev = Event(kind, self.clock.now_ns(), message, dict(data or {}))
@@ -142,23 +157,34 @@ class ServoLoop:
             raise ValueError("template: no first frame")
         return TemplateView(first.image, np.asarray(tc.corners, float), first.intrinsics, tc.z0)
 
+    def _step(self, comp: Component | None, what: str, fn: Callable[[], Any]) -> Any:
+        """Run one start-up step; a failure names the plugin, the step and the cause."""
+        try:
+            return fn()
+        except Exception as e:
+            who = f"{comp.kind} plugin {comp.name!r}" if comp is not None else "start-up"
+            raise PluginError(f"{who} failed to {what}: {type(e).__name__}: {e}") from e
+
     def _start(self) -> None:
         d = self.dev
         if d.rig is not None:
-            d.rig.configure()
-        d.actuator.configure()
-        d.camera.configure()
+            self._step(d.rig, "configure", d.rig.configure)
+        self._step(d.actuator, "configure", d.actuator.configure)
+        self._step(d.camera, "configure", d.camera.configure)
         self.safety = Safety(self.cfg.safety, d.actuator.limits)
-        d.camera.activate()
+        self._step(d.camera, "activate", d.camera.activate)
         first = None
         if self.cfg.template.source == "first_frame" or d.rig is None:
             if d.rig is not None:
                 d.rig.advance_to(self.clock.now())
-            first = d.camera.read(self.cfg.loop.frame_timeout_s)
-        d.tracker.configure()
-        d.tracker.initialize(self._template(first))
-        d.tracker.activate()
-        d.actuator.activate()
+            first = self._step(d.camera, "deliver a first frame",
+                               lambda: d.camera.read(self.cfg.loop.frame_timeout_s))
+        self._step(d.tracker, "configure", d.tracker.configure)
+        template = self._template(first)
+        self._step(d.tracker, "initialize from the template",
+                   lambda: d.tracker.initialize(template))
+        self._step(d.tracker, "activate", d.tracker.activate)
+        self._step(d.actuator, "activate", d.actuator.activate)
         self.event("start", f"loop started at {self.cfg.loop.rate_hz:g} Hz "
                    f"({'simulated' if self.clock.simulated else 'wall'} clock)",
                    {"rate_hz": self.cfg.loop.rate_hz, "law": self.cfg.controller.law,
@@ -193,14 +219,15 @@ class ServoLoop:
         if main:
             for s in (signal.SIGINT, signal.SIGTERM):
                 old[s] = signal.signal(s, self._on_signal)
+            old[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, self._on_stats_signal)
         try:
             self._start()
             self._loop()
         except KeyboardInterrupt:
             self.outcome.reason, self.outcome.exit_code = "SIGINT received", EXIT_SIGINT
         except Exception as e:
-            who = _culprit(e)
-            self.outcome.reason = f"fault in {who}: {type(e).__name__}: {e}"
+            self.outcome.reason = (f"{e}" if isinstance(e, PluginError)
+                                   else f"fault in {_culprit(e)}: {type(e).__name__}: {e}")
             self.outcome.exit_code = EXIT_FAULT
             self.outcome.error = traceback.format_exc()
             self.event("fault", self.outcome.reason, {"traceback": self.outcome.error[-4000:]})
@@ -266,6 +293,9 @@ class ServoLoop:
             deadline += period
             if cfg.loop.progress and self._progress():
                 self._show_progress(now)
+            if self._stats_requested:
+                self._stats_requested = False
+                sys.stderr.write(self.stats_line() + "\n")
 
     def _tick(self, now: float, dt: float) -> None:
         d = self.dev

@@ -148,3 +148,21 @@ def test_paper_claim_near_far_ratio(tmp_path):
     assert res["constant"]["ratio"] > 2.5
     assert res["depth_invariant"]["lost"] == 0 and res["constant"]["lost"] == 0
     assert (tmp_path / "fig6.csv").exists()
+
+
+def test_frame_triggered_on_wall_clock_follows_the_camera(base_cfg):
+    base_cfg["rig"]["frame_rate_hz"] = 50.0
+    base_cfg["loop"].update(clock="wall", trigger="frame", rate_hz=1000)
+    s = run_loop(parse_config(base_cfg), duration_s=1.0)
+    # one tick per frame: the camera's 50 Hz, not the nominal 1 kHz
+    assert 40 <= s["ticks"] <= 51
+    assert s["rate_hz"]["achieved"] == pytest.approx(50.0, rel=0.1)
+    assert s["tracking"]["lost"] == 0
+
+
+def test_configure_failure_names_the_plugin(base_cfg, tmp_path):
+    base_cfg["rig"]["texture"] = str(tmp_path / "missing.png")
+    s = run_loop(parse_config(base_cfg), duration_s=1.0)
+    assert s["exit"]["code"] == EXIT_FAULT
+    assert s["exit"]["reason"].startswith("rig plugin 'planar' failed to configure: "
+                                          "FileNotFoundError: texture")

@@ -17,8 +17,11 @@ done
 "$VENV/bin/python" -m pip install -q "${args[@]}"
 
 # sapien pulls opencv-python beside opencv-python-headless; both write cv2/. Keep them equal.
-full=$("$VENV/bin/python" -m pip show opencv-python 2>/dev/null | awk '/^Version:/{print $2}')
-head=$("$VENV/bin/python" -m pip show opencv-python-headless 2>/dev/null | awk '/^Version:/{print $2}')
+pyver() { "$VENV/bin/python" -c "import importlib.metadata as m, sys
+try: print(m.version(sys.argv[1]))
+except m.PackageNotFoundError: pass" "$1"; }
+full=$(pyver opencv-python)
+head=$(pyver opencv-python-headless)
 if [ -n "$full" ] && [ "$full" != "$head" ]; then
   "$VENV/bin/python" -m pip install -q --force-reinstall --no-deps "opencv-python-headless==$full"
 fi

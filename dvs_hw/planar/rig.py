@@ -71,6 +71,9 @@ class PlanarConfig(PluginConfig):
     brightness: float = Field(1.0, gt=0, description="multiplies the rendered image")
     seed: int = 0
     physics_dt: float = Field(0.001, gt=0, le=0.05, description="joint integration step (s)")
+    frame_rate_hz: float | None = Field(
+        None, gt=0, description="on the wall clock, frames arrive at this rate and read() waits "
+        "for the next one (like a real camera); None: a frame on every read")
 
 
 class KinematicJoints:
@@ -270,8 +273,21 @@ class PlanarCamera(Camera):
     def on_configure(self) -> None:
         if self.rig.lifecycle.value == "unconfigured":
             self.rig.configure()
+        self._next_frame: float | None = None
 
     def on_read(self, timeout: float) -> Frame:
+        rate = self.rig.cfg.frame_rate_hz
+        clock = self.rig.context.clock
+        if rate and not clock.simulated:
+            now = clock.now()
+            nxt = self._next_frame if self._next_frame is not None else now
+            if nxt - now > timeout:
+                clock.sleep_until(now + timeout)
+                raise TimeoutError(f"planar camera: no frame within {timeout} s")
+            clock.sleep_until(nxt)
+            # skip frames the reader was too slow for, as a real camera drops them
+            self._next_frame = nxt + (max(0, int((clock.now() - nxt) * rate)) + 1) / rate
+            self.rig.advance_to(clock.now())
         return self.rig.capture()
 
 

@@ -116,7 +116,7 @@ class HomographyDecomposer:
             X1 = (self._rays / depth0[:, None]) @ R.T + t  # current points / d
             if np.any(X1[:, 2] <= 1e-9):
                 continue
-            out.append((np.asarray(R, float), t, n))
+            out.append((np.asarray(R, float), np.asarray(t, float), np.asarray(n, float)))
         return out
 
     def decompose(self, H: FloatArray, update: bool = True) -> PlanePose | None:

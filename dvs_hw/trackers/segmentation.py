@@ -1,0 +1,215 @@
+"""Segmentation-based tracker (paper eq. 28): align the template's indicator function to the
+current one under a homography, and from the warp the rectified area ratio.
+
+The indicator source is the threshold tracker's segmentation (an HSV range learnt from the
+template, or Otsu on grey frames), computed in a window around the prediction only. Both
+indicators are smoothed (a Gaussian of ``sigma_px``: the residual of eq. 28 then has a basin a
+few pixels wide, and its gradient lives in the band around the boundary, where the samples go),
+and Gauss-Newton (inverse compositional, plain SSD) minimises
+``sum (phi_1(P(x)) - phi_0(x))^2`` over the template's band; from identity on the first frame,
+then from the previous warp. ``method: ecc`` runs OpenCV's ECC on the same indicator images.
+Eq. 26 uses the segmented area (the paper's pairing for this tracker), eq. 27 the translation.
+A lost target is found again from the largest blob in the whole frame (centre and scale).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import Field
+
+from ..geometry import apply_h, polygon_area, polygon_centroid
+from ..interfaces import PluginConfig, Tracker
+from ..types import FloatArray, Frame, Intrinsics, TemplateView, Track
+from .rectify import HomographyDecomposer, rectify
+from .template import Aligner, levels_for, pyramid
+from .threshold import hsv_mask, largest_blob
+
+
+class SegmentationConfig(PluginConfig):
+    plugin: Literal["segmentation"] = "segmentation"
+    mode: Literal["hsv", "otsu"] = "hsv"
+    hue_margin: int = Field(8, ge=0, le=90)
+    min_saturation: int = Field(80, ge=0, le=255)
+    min_value: int = Field(30, ge=0, le=255)
+    otsu_polarity: Literal["bright", "dark"] = "bright"
+    method: Literal["gn", "ecc"] = Field("gn", description="gn: Gauss-Newton on eq. 28; ecc: "
+                                         "OpenCV ECC on the indicator images")
+    sigma_px: float = Field(1.5, gt=0, description="indicator smoothing (full-res px)")
+    coarse_px: float = Field(24.0, gt=4)
+    max_levels: int = Field(3, ge=1, le=6)
+    max_points: int = Field(1500, ge=50)
+    max_iterations: int = Field(15, ge=1)
+    eps_px: float = Field(0.02, gt=0)
+    margin: float = Field(0.25, ge=0, description="search window, in target sizes")
+    margin_px: int = Field(10, ge=0)
+    min_score: float = Field(0.7, ge=-1, le=1, description="lost below this indicator ZNCC")
+    alpha_method: Literal["rotation", "translation"] = Field(
+        "rotation", description="eq. 26 (segmented area over rotated template) or eq. 27")
+
+
+class SegmentationTracker(Tracker):
+    """Segmentation tracker; see the module doc."""
+
+    Config = SegmentationConfig
+
+    def __init__(self, config: SegmentationConfig | None = None, context: object = None) -> None:
+        super().__init__(config or SegmentationConfig(), context)
+        self.cfg: SegmentationConfig = self.config  # type: ignore[assignment]
+        self.H: FloatArray | None = None
+        self._low = np.zeros(3, np.uint8)
+        self._high = np.full(3, 255, np.uint8)
+        self._kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3))
+
+    def _segment(self, img: NDArray[np.uint8]) -> NDArray[Any]:
+        c = self.cfg
+        if c.mode == "hsv":
+            if img.ndim == 2:
+                raise ValueError("segmentation tracker in hsv mode needs colour frames; use "
+                                 "mode: otsu for grey images")
+            m = hsv_mask(img, self._low, self._high)
+        else:
+            g = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+            flag = cv2.THRESH_BINARY if c.otsu_polarity == "bright" else cv2.THRESH_BINARY_INV
+            if self._otsu is None:
+                _, m = cv2.threshold(g, 0, 255, flag | cv2.THRESH_OTSU)
+            else:
+                _, m = cv2.threshold(g, self._otsu, 255, flag)
+        return cv2.morphologyEx(m, cv2.MORPH_OPEN, self._kernel)
+
+    def _indicator(self, mask: NDArray[Any]) -> NDArray[Any]:
+        f = mask.astype(np.float32) * (1.0 / 255.0)
+        return cv2.GaussianBlur(f, (0, 0), self.cfg.sigma_px)
+
+    def initialize(self, template: TemplateView) -> None:
+        c = self.cfg
+        self.template = template
+        self.K0 = template.intrinsics.K
+        region = template.region_mask()
+        self._otsu: float | None = None
+        if c.mode == "hsv":
+            hsv = cv2.cvtColor(template.image, cv2.COLOR_BGR2HSV)
+            inside = hsv[region > 0]
+            if len(inside) == 0:
+                raise ValueError("segmentation tracker: the template region is empty")
+            ang = inside[:, 0].astype(np.float64) * (2 * np.pi / 180)
+            h = (np.degrees(np.arctan2(np.sin(ang).mean(), np.cos(ang).mean())) / 2) % 180
+            lo, hi = (h - c.hue_margin) % 180, (h + c.hue_margin) % 180
+            self._low = np.array([lo, c.min_saturation, c.min_value], np.uint8)
+            self._high = np.array([hi, 255, 255], np.uint8)
+        else:
+            g = template.image if template.image.ndim == 2 else cv2.cvtColor(
+                template.image, cv2.COLOR_BGR2GRAY)
+            flag = cv2.THRESH_BINARY if c.otsu_polarity == "bright" else cv2.THRESH_BINARY_INV
+            self._otsu, _ = cv2.threshold(g, 0, 255, flag | cv2.THRESH_OTSU)
+        seg = self._segment(template.image)
+        contour, area = largest_blob(seg)
+        if contour is None or area <= 0:
+            raise ValueError("segmentation tracker: no target found in the template view")
+        phi0 = np.zeros_like(seg)
+        cv2.drawContours(phi0, [contour], 0, 255, -1)
+        self.A0_seg = float(cv2.countNonZero(phi0))
+        band = cv2.dilate(phi0, np.ones((9, 9), np.uint8))
+        side = min(np.ptp(template.corners[:, 0]), np.ptp(template.corners[:, 1]))
+        levels = levels_for(float(side), c.coarse_px, c.max_levels)
+        self.aligner = Aligner(self._indicator(phi0), band, template.corners, self.K0, levels,
+                               c.max_points, zncc=False, erode_px=0)
+        self.A0 = polygon_area(template.corners)
+        self._decomposers: dict[Intrinsics, HomographyDecomposer] = {}
+        self.H = np.eye(3)
+
+    def reset(self) -> None:
+        self.H = None
+        for d in getattr(self, "_decomposers", {}).values():
+            d.reset()
+
+    def _decomposer(self, intr: Intrinsics) -> HomographyDecomposer:
+        d = self._decomposers.get(intr)
+        if d is None:
+            d = HomographyDecomposer(self.K0, intr.K, self.template.corners, self.template.z0)
+            self._decomposers[intr] = d
+        return d
+
+    def _find(self, img: NDArray[np.uint8]) -> FloatArray | None:
+        """Coarse warp from the largest blob of the whole frame: shift and scale."""
+        contour, area = largest_blob(self._segment(img))
+        if contour is None or area < 0.01 * self.A0_seg:
+            return None
+        m = cv2.moments(contour)
+        if m["m00"] <= 0:
+            return None
+        u, v = m["m10"] / m["m00"], m["m01"] / m["m00"]
+        s = math.sqrt(area / self.A0_seg)
+        cu, cv_ = polygon_centroid(self.template.corners)
+        return np.array([[s, 0, u - s * cu], [0, s, v - s * cv_], [0, 0, 1.0]])
+
+    def _align(self, img: NDArray[np.uint8], H0: FloatArray
+               ) -> tuple[FloatArray, float, int, float] | None:
+        c = self.cfg
+        h, w = img.shape[:2]
+        q = apply_h(H0, self.template.corners)
+        if not np.all(np.isfinite(q)):
+            return None
+        lo, hi = q.min(axis=0), q.max(axis=0)
+        mg = c.margin * float(np.max(hi - lo)) + c.margin_px
+        x0, y0 = int(lo[0] - mg), int(lo[1] - mg)
+        x1, y1 = int(hi[0] + mg) + 2, int(hi[1] + mg) + 2
+        cx0, cy0, cx1, cy1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
+        if cx1 - cx0 < 8 or cy1 - cy0 < 8:
+            return None
+        seg = self._segment(img[cy0:cy1, cx0:cx1])
+        area = float(cv2.countNonZero(seg))
+        if (cx0, cy0, cx1, cy1) != (x0, y0, x1, y1):
+            # the target runs past the image edge: continue its indicator there (replicate),
+            # or the edge would look like the target's boundary
+            seg = cv2.copyMakeBorder(seg, cy0 - y0, y1 - cy1, cx0 - x0, x1 - cx1,
+                                     cv2.BORDER_REPLICATE)
+        crops = pyramid(self._indicator(seg), self.aligner.n_levels)
+        try:
+            if c.method == "gn":
+                b = 2.0 * c.sigma_px  # the indicator is blurred across the image edge
+                box = (b if x0 < 0 else -1e9, b if y0 < 0 else -1e9,
+                       w - 1 - b if x1 > w else 1e9, h - 1 - b if y1 > h else 1e9)
+                H, score, its = self.aligner.align_ic(crops, (float(x0), float(y0)), H0,
+                                                      c.max_iterations, c.eps_px, box)
+            else:
+                H, score, its = self.aligner.align_ecc(crops, (float(x0), float(y0)), H0,
+                                                       c.max_iterations, 1e-4)
+        except (FloatingPointError, np.linalg.LinAlgError, cv2.error):
+            return None
+        return H, score, its, area
+
+    def on_update(self, frame: Frame) -> Track:
+        t0 = time.perf_counter()
+        if not hasattr(self, "aligner"):
+            raise RuntimeError("segmentation tracker: initialize(template) before update()")
+        img = frame.image
+        r = self._align(img, self.H) if self.H is not None else None
+        its = 0
+        if r is None or r[1] < self.cfg.min_score:
+            its = r[2] if r is not None else 0
+            Hf = self._find(img)
+            r = self._align(img, Hf) if Hf is not None else None
+        if r is None or r[1] < self.cfg.min_score:
+            self.H = None
+            why = "target not found" if r is None else f"indicator match {r[1]:.2f} too low"
+            return Track.lost(frame.stamp_ns, why, (time.perf_counter() - t0) * 1e3)
+        H, score, its2, area = r
+        corners = apply_h(H, self.template.corners)
+        self.H = H
+        intr = frame.intrinsics
+        cu, cv_ = polygon_centroid(corners)
+        # the segmented area, in units of the template's quadrilateral area
+        seg_area = area * self.A0 / self.A0_seg
+        rect = rectify(self._decomposer(intr), H, self.cfg.alpha_method, measured_area=seg_area)
+        return Track(ok=True, stamp_ns=frame.stamp_ns, centroid=(cu - intr.cx, cv_ - intr.cy),
+                     alpha_raw=rect.alpha_raw, alpha_rectified=rect.alpha_rectified,
+                     area_px=area, H=H, corners=corners,
+                     pose=rect.pose.matrix() if rect.pose is not None else None,
+                     quality=float(max(0.0, min(1.0, score))), iterations=its + its2,
+                     time_ms=(time.perf_counter() - t0) * 1e3)

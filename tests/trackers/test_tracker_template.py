@@ -1,0 +1,99 @@
+"""Template tracker accuracy on the planar rig's ground truth (deterministic sequences)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dvs_hw import registry
+from dvs_hw.trackers.template import TemplateConfig, TemplateTracker
+
+
+def _run(tracker, tv, frames):
+    tracker.initialize(tv)
+    tracker.activate()
+    out = []
+    for f in frames:
+        out.append((tracker.update(f), f.truth))
+    return out
+
+
+def test_registered_by_name():
+    assert registry.load("tracker", "template") is TemplateTracker
+
+
+@pytest.mark.parametrize("method", ["ic", "esm"])
+def test_mixed_motion_scale_5x_blur_noise_brightness(tk, method):
+    _rig, tv, frames = tk.sequence(tk.mixed_poses(60), noise=2.0, blur=0.7, brightness_step=1.3)
+    res = _run(TemplateTracker(TemplateConfig(method=method)), tv, frames)
+    assert all(tr.ok for tr, _ in res), [tr.reason for tr, _ in res if not tr.ok]
+    err = np.array([tk.corner_rms(tr.corners, gt.corners) for tr, gt in res])
+    # corner error in units of the target's current size keeps far (22 px) and near frames fair
+    assert np.median(err) < 0.25, err
+    assert err.max() < 1.0, err
+    a_err = np.array([abs(tr.alpha_rectified / gt.alpha - 1) for tr, gt in res])
+    assert np.median(a_err) < 0.02 and a_err.max() < 0.08, a_err
+    for tr, gt in res:
+        assert tr.centroid == pytest.approx(gt.centroid, abs=1.0)
+        assert 0.0 <= tr.quality <= 1.0 and tr.quality > 0.5
+        assert tr.pose is not None
+        assert tr.pose[2, 3] == pytest.approx(gt.depth, rel=0.05)
+
+
+def test_rotation_in_place_rectified_alpha_within_3_percent(tk):
+    _rig, tv, frames = tk.sequence(tk.rotation_poses(40, 60.0), size=1.0, noise=1.0)
+    res = _run(TemplateTracker(TemplateConfig()), tv, frames)
+    assert all(tr.ok for tr, _ in res)
+    raw = np.array([tr.alpha_raw for tr, _ in res])
+    rect = np.array([tr.alpha_rectified for tr, _ in res])
+    truth_raw = np.array([gt.alpha_raw for _, gt in res])
+    assert np.all(np.abs(rect - 1.0) < 0.03), rect
+    # the raw ratio falls with the cosine of the angle (perspective adds a little)
+    assert raw.min() < 0.55
+    assert np.allclose(raw, truth_raw, rtol=0.01)
+    for (tr, _gt), (_, yaw, pitch) in zip(res, tk.rotation_poses(40, 60.0), strict=True):
+        ang = max(abs(yaw), abs(pitch))
+        assert tr.alpha_raw == pytest.approx(math.cos(ang), abs=0.05)
+
+
+@pytest.mark.parametrize("method", ["ecc", "se3"])
+def test_other_methods_track(tk, method):
+    poses = tk.mixed_poses(60)[:20]
+    _rig, tv, frames = tk.sequence(poses, noise=1.0)
+    res = _run(TemplateTracker(TemplateConfig(method=method)), tv, frames)
+    assert all(tr.ok for tr, _ in res)
+    err = np.array([tk.corner_rms(tr.corners, gt.corners) for tr, gt in res])
+    assert np.median(err) < 0.2 and err.max() < 0.6, err
+
+
+def test_se3_pose_matches_truth(tk):
+    _rig, tv, frames = tk.sequence(tk.rotation_poses(20, 45.0)[:10], size=1.0)
+    res = _run(TemplateTracker(TemplateConfig(method="se3")), tv, frames)
+    for tr, gt in res:
+        assert tr.ok
+        assert np.allclose(tr.pose[:3, :3], gt.target_pose_cam[:3, :3], atol=0.02)
+        assert np.allclose(tr.pose[:3, 3], gt.target_pose_cam[:3, 3], atol=0.03)
+
+
+def test_lost_then_redetected(tk):
+    near = (np.array([3.0, 0.0, 0.0]), 0.0, 0.0)
+    gone = (np.array([3.0, 5.0, 0.0]), 0.0, 0.0)  # far outside the field of view
+    jump = (np.array([3.2, -0.5, 0.2]), 0.3, 0.0)  # back, somewhere else: no warm start
+    _rig, tv, frames = tk.sequence([near, near, gone, gone, jump, jump], size=0.8)
+    res = _run(TemplateTracker(TemplateConfig()), tv, frames)
+    ok = [tr.ok for tr, _ in res]
+    assert ok[:2] == [True, True] and ok[2:4] == [False, False]
+    assert res[2][0].reason
+    assert ok[4] and ok[5]
+    assert tk.corner_rms(res[4][0].corners, res[4][1].corners) < 0.5
+
+
+def test_reset_keeps_template(tk):
+    _rig, tv, frames = tk.sequence(tk.mixed_poses(60)[:3])
+    t = TemplateTracker(TemplateConfig())
+    res = _run(t, tv, frames[:2])
+    t.reset()
+    tr = t.update(frames[2])  # no warm start: re-detection finds it
+    assert res[0][0].ok and tr.ok
