@@ -9,6 +9,7 @@ plugin, a safety abort) sends a zero rate, deactivates the actuator and closes t
 
 from __future__ import annotations
 
+import gc
 import logging
 import math
 import signal
@@ -108,6 +109,8 @@ class ServoLoop:
         self._last_period: float | None = None
         self._last_latency = 0.0
         self._stats_requested = False
+        self._stopping = False
+        self._next_stats = 0.0
 
     # control from outside ---------------------------------------------------------------
     def request_stop(self, reason: str, code: int = EXIT_OK) -> None:
@@ -116,6 +119,8 @@ class ServoLoop:
 
     def _on_signal(self, signum: int, _frame: object) -> None:
         name = signal.Signals(signum).name
+        if self._stopping:  # already stopping safely: let it finish
+            return
         if self._stop is not None and signum == signal.SIGINT:
             raise KeyboardInterrupt  # a second Ctrl-C: leave now (finally still stops safely)
         self.request_stop(f"{name} received", EXIT_SIGINT if signum == signal.SIGINT
@@ -124,6 +129,14 @@ class ServoLoop:
     def _on_stats_signal(self, _signum: int, _frame: object) -> None:
         """SIGUSR1: print the statistics so far (``kill -USR1 <pid>``)."""
         self._stats_requested = True
+
+    def stats_dict(self) -> dict[str, Any]:
+        """Running statistics, as written to the record's ``/stats`` every 5 s."""
+        return {"final": False, "ticks": self.ticks, "overruns": self.overruns,
+                "period_error_ms": self.period_error.summary(1e3),
+                "stage_ms": self.timer.summary_ms(), "latency_ms": self.latency.summary(1e3),
+                "overhead_ms": self.overhead.summary(1e3), "frames": self.frames,
+                "lost": self.lost}
 
     def stats_line(self) -> str:
         st = self.timer.summary_ms()
@@ -222,6 +235,8 @@ class ServoLoop:
             old[signal.SIGUSR1] = signal.signal(signal.SIGUSR1, self._on_stats_signal)
         try:
             self._start()
+            gc.collect()
+            gc.freeze()  # start-up objects out of the collector's way: shorter GC pauses
             self._loop()
         except KeyboardInterrupt:
             self.outcome.reason, self.outcome.exit_code = "SIGINT received", EXIT_SIGINT
@@ -233,6 +248,8 @@ class ServoLoop:
             self.event("fault", self.outcome.reason, {"traceback": self.outcome.error[-4000:]})
         finally:
             self.t_end = self.clock.now()
+            self._stopping = True
+            gc.unfreeze()
             self._safe_stop()
             if main:
                 for s, h in old.items():
@@ -293,6 +310,9 @@ class ServoLoop:
             deadline += period
             if cfg.loop.progress and self._progress():
                 self._show_progress(now)
+            if self.rec is not None and now >= self._next_stats:
+                self._next_stats = now + 5.0
+                self.rec.write("/stats", round(now * 1e9), self.stats_dict())
             if self._stats_requested:
                 self._stats_requested = False
                 sys.stderr.write(self.stats_line() + "\n")

@@ -60,3 +60,18 @@ def test_signal_leaves_complete_record_and_zero_command(tmp_path, base_cfg, sig,
     assert stats and stats[-1]["exit"]["code"] == code
     s = json.loads(summ.read_text())
     assert s["exit"]["reason"] == f"{name} received" and s["ticks"] > 10
+
+
+def test_sigusr1_prints_stats_on_demand(tmp_path, base_cfg):
+    p, rec, _ = _start(tmp_path, base_cfg)
+    try:
+        _wait_for_ticks(rec, p)
+        p.send_signal(signal.SIGUSR1)
+        time.sleep(0.5)
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert "[stats] ticks=" in err and "capture=" in err
+    assert p.returncode == 130
