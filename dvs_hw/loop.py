@@ -110,6 +110,7 @@ class ServoLoop:
         self._last_latency = 0.0
         self._stats_requested = False
         self._stopping = False
+        self._reset_done = False
         self._next_stats = 0.0
 
     # control from outside ---------------------------------------------------------------
@@ -361,6 +362,14 @@ class ServoLoop:
             self._last_latency = lat
             self.latency.add(lat)
         self._account(now_ns, frame, track, rates, desired, res, state)
+        ra = self.cfg.safety.reset_after_s
+        if ok:
+            self._reset_done = False
+        elif ra is not None and not self._reset_done and safety.lost_for(now_ns) >= ra:
+            self._reset_done = True
+            d.tracker.reset()
+            self.event("reacquire", f"target lost for {ra:g} s: tracker reset, searching the "
+                       "whole image")
         if res.abort:
             self.event("abort", res.abort)
             self.request_stop(res.abort, EXIT_ABORT)

@@ -37,6 +37,9 @@ class SafetyConfig(BaseModel):
         "after lost_abort_s")
     lost_abort_s: float = Field(5.0, gt=0, description="with on_lost=abort: lost this long ends"
                                 " the run")
+    reset_after_s: float | None = Field(
+        1.0, gt=0, description="re-acquire: lost this long, the tracker forgets its motion "
+        "history and searches the whole image (tracker.reset()); null: never")
 
 
 def _bound(v: float, q: float, lo: float, hi: float, dt: float) -> float:
@@ -197,6 +200,10 @@ class Safety:
     @property
     def last(self) -> FloatArray:
         return np.array(self._last)
+
+    def lost_for(self, now_ns: int) -> float:
+        """Seconds the target has been lost (0 while tracked)."""
+        return 0.0 if self._lost_since_ns is None else (now_ns - self._lost_since_ns) * 1e-9
 
     def reset_motion(self, rates: FloatArray | None = None) -> None:
         """After an external stop, the next acceleration limit starts from ``rates``."""

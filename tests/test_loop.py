@@ -166,3 +166,22 @@ def test_configure_failure_names_the_plugin(base_cfg, tmp_path):
     assert s["exit"]["code"] == EXIT_FAULT
     assert s["exit"]["reason"].startswith("rig plugin 'planar' failed to configure: "
                                           "FileNotFoundError: texture")
+
+
+def test_reacquire_policy_resets_tracker_after_loss(base_cfg):
+    base_cfg["rig"]["trajectory"] = {"type": "waypoints", "points": [
+        {"t": 0.0, "position": [3.0, 0.0, 0.0]}, {"t": 0.5, "position": [3.0, 0.0, 0.0]},
+        {"t": 0.55, "position": [3.0, 0.0, 9.0]}, {"t": 2.0, "position": [3.0, 0.0, 9.0]},
+        {"t": 2.05, "position": [3.0, 0.3, 0.0]}]}
+    base_cfg["tracker"] = {"plugin": "threshold"}
+    base_cfg["safety"] = {"reset_after_s": 0.5}
+    cfg = parse_config(base_cfg)
+    clock = SimClock()
+    dev = _devices(cfg, clock)
+    resets = []
+    dev.tracker.reset = lambda: resets.append(clock.now())
+    s = run_loop(cfg, duration_s=3.0, devices=dev, clock=clock)
+    assert len(resets) == 1 and 1.0 <= resets[0] <= 1.2  # lost at ~0.55 s, reset 0.5 s later
+    assert s["safety_events"]["target_lost"] == 1
+    assert s["tracking"]["lost"] > 30
+    assert s["last_command"] is not None
