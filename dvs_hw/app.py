@@ -115,16 +115,6 @@ def make_summary(cfg: RunConfig, loop: ServoLoop, outcome: LoopOutcome) -> dict[
     dur = max(loop.t_end - loop.t_start, 0.0)
     err = loop.servo_err
     safety_counts = dict(loop.safety.counts) if loop.safety else {}
-    dev = loop.dev
-    device_stats = {}
-    for role, comp in (("camera", dev.camera), ("actuator", dev.actuator),
-                       ("tracker", dev.tracker)):
-        try:
-            st = comp.stats()
-        except Exception as e:  # a broken stats() must not lose the summary
-            st = {"error": f"{type(e).__name__}: {e}"}
-        if st:
-            device_stats[role] = st
     pe = loop.period_error.summary(1e3)
     return {
         "name": cfg.name,
@@ -161,7 +151,7 @@ def make_summary(cfg: RunConfig, loop: ServoLoop, outcome: LoopOutcome) -> dict[
                        "alpha_source": cfg.controller.alpha_source},
         "plugins": {s: getattr(cfg, s).plugin for s in ("rig", "camera", "actuator", "tracker")
                     if getattr(cfg, s) is not None},
-        "devices": device_stats,
+        "devices": loop.device_stats,
         "snapshots": loop.snapshots,
         "last_command": {"pan": loop.last_command.pan, "tilt": loop.last_command.tilt}
         if loop.last_command else None,

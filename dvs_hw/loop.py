@@ -111,6 +111,7 @@ class ServoLoop:
         self._stats_requested = False
         self._stopping = False
         self._reset_done = False
+        self.device_stats: dict[str, Any] = {}
         self._next_stats = 0.0
 
     # control from outside ---------------------------------------------------------------
@@ -204,6 +205,18 @@ class ServoLoop:
                    {"rate_hz": self.cfg.loop.rate_hz, "law": self.cfg.controller.law,
                     "k0": self.cfg.controller.k0})
 
+    def _collect_stats(self) -> dict[str, Any]:
+        out = {}
+        for role, comp in (("camera", self.dev.camera), ("actuator", self.dev.actuator),
+                           ("tracker", self.dev.tracker)):
+            try:
+                st = comp.stats()
+            except Exception as e:  # a broken stats() must not lose the summary
+                st = {"error": f"{type(e).__name__}: {e}"}
+            if st:
+                out[role] = st
+        return out
+
     def _safe_stop(self) -> None:
         """Zero rate, deactivate, close; every step attempted whatever the others do."""
         d = self.dev
@@ -216,6 +229,11 @@ class ServoLoop:
                                                       "active": ["stop"]})
         except Exception as e:
             self.event("fault.stop", f"zero-rate command failed: {type(e).__name__}: {e}")
+        try:
+            d.actuator.deactivate()
+        except Exception as e:
+            self.event("fault.deactivate", f"actuator deactivate failed: {type(e).__name__}: {e}")
+        self.device_stats = self._collect_stats()  # after the stop, before the devices close
         for comp in (d.actuator, d.tracker, d.camera, d.rig):
             if comp is None:
                 continue
