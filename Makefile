@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-stamp
 PLUGINS := $(sort $(wildcard plugins/*/pyproject.toml))
-RUN_CONFIG ?= configs/planar.yaml
+RUN_CONFIG ?= configs/sim.yaml
 PYTEST_ARGS ?=
 
 .PHONY: setup run test lint typecheck clean
