@@ -8,9 +8,11 @@ homography ``K [r1 r2 t]`` (paper eq. 22).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from .types import FloatArray
+from .types import FloatArray, GroundTruth, Intrinsics
 
 
 def plane_homography(K: FloatArray, R: FloatArray, t: FloatArray) -> FloatArray:
@@ -79,3 +81,43 @@ def rectified_alpha_from_pose(R: FloatArray, t: FloatArray, z0: float, K: FloatA
     H_t0 = plane_homography(K, np.eye(3), np.array([0.0, 0.0, z0]))
     H_r = plane_homography(K, R, np.array([0.0, 0.0, z0])) @ np.linalg.inv(H_t0)
     return float(measured_area / warped_area(H_r, template_corners))
+
+
+class PlanarTarget:
+    """A ``size = (w, h)`` m planar target seen by a pinhole camera with intrinsics ``intr``,
+    its template view head-on at ``z0``: the ground truth every simulated rig reports.
+
+    ``plane_corners`` (TL, TR, BR, BL in the plane frame, m), ``H_template`` (plane -> template
+    image), ``template_corners`` (px) and ``A0`` (template area, px^2).
+    """
+
+    def __init__(self, intr: Intrinsics, size: tuple[float, float], z0: float) -> None:
+        self.intr, self.K, self.z0 = intr, intr.K, z0
+        w, h = size
+        self.plane_corners = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2],
+                                       [-w / 2, h / 2]])
+        self.H_template = plane_homography(self.K, np.eye(3), np.array([0.0, 0.0, z0]))
+        self.template_corners = apply_h(self.H_template, self.plane_corners)
+        self.A0 = polygon_area(self.template_corners)
+        self._H_template_inv = np.linalg.inv(self.H_template)
+
+    def truth(self, R_ct: FloatArray, t_ct: FloatArray) -> GroundTruth:
+        """Ground truth for the target at pose (R_ct, t_ct) in the camera frame."""
+        H_img = plane_homography(self.K, R_ct, t_ct)
+        corners_cam = self.plane_corners @ R_ct[:, :2].T + t_ct
+        in_front = bool(np.all(corners_cam[:, 2] > 1e-3))
+        if in_front:
+            corners = apply_h(H_img, self.plane_corners)
+            cu, cv = polygon_centroid(corners)
+            area = polygon_area(corners)
+        else:
+            corners = np.full((4, 2), np.nan)
+            cu, cv, area = math.nan, math.nan, 0.0
+        visible = in_front and 0 <= cu < self.intr.width and 0 <= cv < self.intr.height
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R_ct, t_ct
+        return GroundTruth(
+            centroid=(cu - self.intr.cx, cv - self.intr.cy), depth=float(t_ct[2]),
+            alpha=float((self.z0 / t_ct[2]) ** 2) if t_ct[2] > 0 else math.nan,
+            alpha_raw=area / self.A0, corners=corners, H=H_img @ self._H_template_inv,
+            target_pose_cam=T, visible=visible)

@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> dict[str, object]:
         if not tr.ok:
             raise RuntimeError(f"threshold tracker lost the target at t={t:.2f} s: {tr.reason}")
         R, tz = gt.target_pose_cam[:3, :3], gt.target_pose_cam[:3, 3]
-        measured_area = tr.alpha_raw * rig.A0  # the tracker's ratio on the template's polygon
+        measured_area = tr.alpha_raw * rig.target_model.A0  # tracker ratio x template area
         row = {
             "t": t,
             "alpha_true": gt.alpha,

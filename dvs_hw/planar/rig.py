@@ -17,7 +17,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from ..context import BuildContext
-from ..geometry import apply_h, plane_homography, polygon_area, polygon_centroid
+from ..geometry import PlanarTarget, plane_homography
 from ..interfaces import Camera, DeviceError, PanTiltActuator, PluginConfig, Rig
 from ..kinematics import KinematicsConfig, PanTiltKinematics
 from ..trajectory import R_FACING as _R_FACING
@@ -151,11 +151,9 @@ class PlanarRig(Rig):
         # texture pixel (a, b) -> plane metric (X, Y); pixel edges at -0.5 and W-0.5
         self.S = np.array([[w / tw, 0, -w / 2 + 0.5 * w / tw], [0, h / th, -h / 2 + 0.5 * h / th],
                            [0, 0, 1]])
-        self.plane_corners = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2],
-                                       [-w / 2, h / 2]])
-        self.H_template = plane_homography(self.K, np.eye(3), np.array([0.0, 0.0, c.z0]))
-        self.template_corners = apply_h(self.H_template, self.plane_corners)
-        self.A0 = polygon_area(self.template_corners)
+        self.target_model = PlanarTarget(self.intr, c.target_size, c.z0)
+        self.plane_corners = self.target_model.plane_corners
+        self.template_corners = self.target_model.template_corners
 
     def camera(self) -> Camera:
         return self._camera
@@ -188,24 +186,8 @@ class PlanarRig(Rig):
         return R_wc.T @ R_wt, R_wc.T @ p
 
     def truth_for(self, R_ct: FloatArray, t_ct: FloatArray) -> GroundTruth:
-        c = self.cfg
-        H_img = plane_homography(self.K, R_ct, t_ct)
-        corners_cam = self.plane_corners @ R_ct[:, :2].T + t_ct
-        in_front = bool(np.all(corners_cam[:, 2] > 1e-3))
-        corners = apply_h(H_img, self.plane_corners) if in_front else np.full((4, 2), np.nan)
-        if in_front:
-            cu, cv = polygon_centroid(corners)
-            area = polygon_area(corners)
-        else:
-            cu, cv, area = math.nan, math.nan, 0.0
-        visible = in_front and 0 <= cu < c.width and 0 <= cv < c.height
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = R_ct, t_ct
-        return GroundTruth(
-            centroid=(cu - self.intr.cx, cv - self.intr.cy), depth=float(t_ct[2]),
-            alpha=float((c.z0 / t_ct[2]) ** 2) if t_ct[2] > 0 else math.nan,
-            alpha_raw=area / self.A0, corners=corners,
-            H=H_img @ np.linalg.inv(self.H_template), target_pose_cam=T, visible=visible)
+        """Ground truth for a target pose in the camera frame."""
+        return self.target_model.truth(R_ct, t_ct)
 
     def render(self, R_wc: FloatArray, p: FloatArray, R_wt: FloatArray, noise: bool = True
                ) -> tuple[Image, GroundTruth]:

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from dvs_hw.context import BuildContext
-from dvs_hw.geometry import apply_h, plane_homography, polygon_area, polygon_centroid
+from dvs_hw.geometry import PlanarTarget
 from dvs_hw.interfaces import Camera, PanTiltActuator, PluginConfig, Rig
 from dvs_hw.kinematics import X_FORWARD_Z_UP
 from dvs_hw.planar.textures import background_texture, load_texture
@@ -252,12 +252,9 @@ class SapienRig(Rig):
             self.intr = Intrinsics.from_fov(c.width, c.height, c.fov_deg)
         self.K = self.intr.K
         self.texture = load_texture(c.texture, ctx.resolve)
-        w, h = c.target_size
-        self.plane_corners = np.array([[-w / 2, -h / 2], [w / 2, -h / 2], [w / 2, h / 2],
-                                       [-w / 2, h / 2]])
-        self.H_template = plane_homography(self.K, np.eye(3), np.array([0.0, 0.0, c.z0]))
-        self.template_corners = apply_h(self.H_template, self.plane_corners)
-        self.A0 = polygon_area(self.template_corners)
+        self.target_model = PlanarTarget(self.intr, c.target_size, c.z0)
+        self.plane_corners = self.target_model.plane_corners
+        self.template_corners = self.target_model.template_corners
         self._tmp = Path(tempfile.mkdtemp(prefix="dvs-sapien-"))
         try:
             self._build_scene()
@@ -497,25 +494,8 @@ class SapienRig(Rig):
         return self.cfg.trajectory.pose(self.t if t is None else t)
 
     def truth_for(self, R_ct: FloatArray, t_ct: FloatArray) -> GroundTruth:
-        """Ground truth for a target pose in the camera frame (as the planar rig does)."""
-        c = self.cfg
-        H_img = plane_homography(self.K, R_ct, t_ct)
-        corners_cam = self.plane_corners @ R_ct[:, :2].T + t_ct
-        in_front = bool(np.all(corners_cam[:, 2] > 1e-3))
-        corners = apply_h(H_img, self.plane_corners) if in_front else np.full((4, 2), np.nan)
-        if in_front:
-            cu, cv = polygon_centroid(corners)
-            area = polygon_area(corners)
-        else:
-            cu, cv, area = math.nan, math.nan, 0.0
-        visible = in_front and 0 <= cu < c.width and 0 <= cv < c.height
-        T = np.eye(4)
-        T[:3, :3], T[:3, 3] = R_ct, t_ct
-        return GroundTruth(
-            centroid=(cu - self.intr.cx, cv - self.intr.cy), depth=float(t_ct[2]),
-            alpha=float((c.z0 / t_ct[2]) ** 2) if t_ct[2] > 0 else math.nan,
-            alpha_raw=area / self.A0, corners=corners,
-            H=H_img @ np.linalg.inv(self.H_template), target_pose_cam=T, visible=visible)
+        """Ground truth for a target pose in the camera frame."""
+        return self.target_model.truth(R_ct, t_ct)
 
     def truth(self) -> GroundTruth:
         R_wc, p_wc = self.camera_pose()

@@ -94,7 +94,7 @@ def test_frame_renders_target_where_truth_says(make_rig: Callable[..., SapienRig
     x, y, area = measured_centroid(f)
     assert x == pytest.approx(gt.centroid[0], abs=0.5)
     assert y == pytest.approx(gt.centroid[1], abs=0.5)
-    assert area / (gt.alpha_raw * rig.A0) == pytest.approx(1.0, abs=0.05)
+    assert area / (gt.alpha_raw * rig.target_model.A0) == pytest.approx(1.0, abs=0.05)
     # the scene is rendered around it: wall above the horizon, ground below, no orange there
     outside = target_mask(f.image) == 0
     assert outside.sum() > 0.9 * f.image.shape[0] * f.image.shape[1]
