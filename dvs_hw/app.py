@@ -78,7 +78,8 @@ def run_loop(cfg: RunConfig, duration_s: float | None = None, record_path: str |
                 events.append((kind, message, data))
 
         cfg_dir = Path(cfg.source).resolve().parent if cfg.source else Path.cwd()
-        ctx = BuildContext(clock=clock, config_dir=cfg_dir, emit=emit)
+        ctx = BuildContext(clock=clock, config_dir=cfg_dir, emit=emit,
+                           loop_rate_hz=cfg.loop.rate_hz)
         devs = devices or build_devices(cfg, ctx)
         loop = ServoLoop(cfg, devs, clock, recorder, duration_s)
         for kind, message, data in events:

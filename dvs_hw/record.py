@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import base64
 import json
+import threading
 import time
 from collections import deque
 from collections.abc import Iterator
@@ -73,6 +74,7 @@ class Recorder:
         self.count = 0
         self.error: BaseException | None = None
         self._closed = False
+        self._lock = threading.Lock()  # plugins may emit events from their own threads
 
     @property
     def pending(self) -> int:
@@ -90,11 +92,12 @@ class Recorder:
         time limit), at most ``limit`` of them; returns how many were written."""
         n = 0
         q = self._q
-        while q and (limit is None or n < limit):
-            if until is not None and time.perf_counter() >= until:
-                break
-            self._encode(*q.popleft())
-            n += 1
+        with self._lock:
+            while q and (limit is None or n < limit):
+                if until is not None and time.perf_counter() >= until:
+                    break
+                self._encode(*q.popleft())
+                n += 1
         return n
 
     def write_frame(self, stamp_ns: int, jpeg: bytes) -> None:
