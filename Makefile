@@ -5,9 +5,9 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-stamp
 PLUGINS := $(sort $(wildcard plugins/*/pyproject.toml))
 RUN_CONFIG ?= configs/sim.yaml
-PYTEST_ARGS ?=
+PYTEST_ARGS ?= -m "not slow"
 
-.PHONY: setup run test lint typecheck clean
+.PHONY: setup run test test-slow lint typecheck clean
 
 setup: $(STAMP)
 
@@ -26,6 +26,10 @@ typecheck: setup
 
 test: setup lint typecheck
 	$(BIN)/python -m pytest $(PYTEST_ARGS)
+
+# The suites marked slow (full-length SAPIEN runs, determinism checks); .ci/run runs them too.
+test-slow: setup
+	$(BIN)/python -m pytest -m slow
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache runs
