@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import math
 import time
 from pathlib import Path
@@ -12,17 +13,23 @@ import numpy as np
 
 from . import registry
 from .clock import Clock, SimClock, WallClock
-from .config import RunConfig
+from .config import PLUGIN_SECTIONS, ConfigError, RunConfig
 from .context import BuildContext
 from .interfaces import Camera, PanTiltActuator, Rig, Tracker
 from .loop import Devices, LoopOutcome, ServoLoop
 from .record import Recorder
 from .stats import RunningStats
 
+log = logging.getLogger("dvs_hw.app")
+
 
 def choose_clock(cfg: RunConfig) -> Clock:
     """``auto``: simulated when a simulated rig provides both camera and actuator."""
     if cfg.loop.clock == "sim":
+        rig_cls = registry.load("rig", cfg.rig.plugin) if cfg.rig is not None else None
+        if rig_cls is None or not getattr(rig_cls, "simulated", False):
+            raise ConfigError("loop.clock=sim needs a simulated rig (`rig:` planar or sapien): "
+                              "real devices keep real time; use clock: wall or auto")
         return SimClock()
     if cfg.loop.clock == "wall":
         return WallClock()
@@ -96,6 +103,12 @@ def run_loop(cfg: RunConfig, duration_s: float | None = None, record_path: str |
     finally:
         if recorder is not None:
             recorder.close()
+    if recorder is not None:
+        summary["record_messages"] = recorder.count
+        if recorder.dropped:
+            summary["record_dropped"] = recorder.dropped
+            log.warning("record: %d message(s) could not be encoded (last: %s)",
+                        recorder.dropped, recorder.error)
     if sum_path:
         sum_path.parent.mkdir(parents=True, exist_ok=True)
         summary["summary"] = str(sum_path)
@@ -103,8 +116,15 @@ def run_loop(cfg: RunConfig, duration_s: float | None = None, record_path: str |
     return summary
 
 
-def _pct(xs: list[float], q: float) -> float | None:
-    return float(np.percentile(xs, q)) if xs else None
+def _num(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
+def _err(st: RunningStats) -> dict[str, float | None]:
+    """rms over the run (online), p95 over the last samples of the window, max over the run."""
+    if st.count == 0:
+        return {"rms": None, "p95": None, "max": None}
+    return {"rms": st.rms, "p95": st.percentile(95), "max": st.max}
 
 
 def _ms(st: RunningStats) -> dict[str, float | None]:
@@ -114,7 +134,6 @@ def _ms(st: RunningStats) -> dict[str, float | None]:
 
 def make_summary(cfg: RunConfig, loop: ServoLoop, outcome: LoopOutcome) -> dict[str, Any]:
     dur = max(loop.t_end - loop.t_start, 0.0)
-    err = loop.servo_err
     safety_counts = dict(loop.safety.counts) if loop.safety else {}
     pe = loop.period_error.summary(1e3)
     return {
@@ -136,21 +155,15 @@ def make_summary(cfg: RunConfig, loop: ServoLoop, outcome: LoopOutcome) -> dict[
                        "p99": loop.latency.summary(1e3)["p99"]},
         "tracking": {
             "frames": loop.frames, "lost": loop.lost, "no_frame": loop.no_frame,
-            "reference": "ground truth" if loop.tracker_err or (
-                loop.frames and not loop.servo_err) else "measured",
-            "centroid_error_px": {
-                "rms": math.sqrt(float(np.mean(np.square(err)))) if err else None,
-                "p95": _pct(err, 95), "max": max(err) if err else None},
-            "tracker_error_px": {"rms": math.sqrt(float(np.mean(np.square(loop.tracker_err))))
-                                 if loop.tracker_err else None,
-                                 "max": max(loop.tracker_err) if loop.tracker_err else None},
+            "reference": "ground truth" if loop.truth_frames else "measured",
+            "centroid_error_px": _err(loop.servo_err),
+            "tracker_error_px": _err(loop.tracker_err),
         },
-        "alpha": {"min": min(loop.alpha_seen) if loop.alpha_seen else None,
-                  "max": max(loop.alpha_seen) if loop.alpha_seen else None},
+        "alpha": {"min": _num(loop.alpha_seen.min), "max": _num(loop.alpha_seen.max)},
         "safety_events": safety_counts,
         "controller": {"law": cfg.controller.law, "k0": cfg.controller.k0,
                        "alpha_source": cfg.controller.alpha_source},
-        "plugins": {s: getattr(cfg, s).plugin for s in ("rig", "camera", "actuator", "tracker")
+        "plugins": {s: getattr(cfg, s).plugin for s in PLUGIN_SECTIONS
                     if getattr(cfg, s) is not None},
         "devices": loop.device_stats,
         "snapshots": loop.snapshots,

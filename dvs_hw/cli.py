@@ -14,7 +14,7 @@ import sys
 from collections.abc import Sequence
 
 from . import registry
-from .config import ConfigError, RunConfig, load_config
+from .config import PLUGIN_SECTIONS, ConfigError, RunConfig, load_config
 
 EXIT_CONFIG = 2
 
@@ -33,8 +33,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_check(args: argparse.Namespace) -> int:
     cfg = load_config(args.config, args.set)
-    plugins = ", ".join(f"{s}={getattr(cfg, s).plugin}" for s in
-                        ("rig", "camera", "actuator", "tracker") if getattr(cfg, s) is not None)
+    plugins = ", ".join(f"{s}={getattr(cfg, s).plugin}" for s in PLUGIN_SECTIONS
+                        if getattr(cfg, s) is not None)
     print(f"{args.config}: OK ({plugins}; {cfg.loop.rate_hz:g} Hz, {cfg.controller.law} "
           f"k0={cfg.controller.k0})")
     return 0
@@ -66,14 +66,28 @@ def _cmd_schema(args: argparse.Namespace) -> int:
 def _cmd_gain(args: argparse.Namespace) -> int:
     from .controller import k0_for_error_bound
 
-    d = k0_for_error_bound(args.error_px, args.speed, args.z0, args.f, args.speed_z,
-                           tuple(args.depths))
+    try:
+        d = k0_for_error_bound(args.error_px, args.speed, args.z0, args.f, args.speed_z,
+                               tuple(args.depths))
+    except ValueError as e:
+        print(f"dvs-hw gain: {e}", file=sys.stderr)
+        return EXIT_CONFIG
     print(d.explain())
     if args.rate_hz:
         k_near = d.k0 * args.z0 / min(args.depths)
         print(f"at {args.rate_hz:g} Hz, K*dt at the nearest depth = {k_near / args.rate_hz:.3f} "
               "(keep well below 1)")
     return 0
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+    return v
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -84,7 +98,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run the servo loop from a config")
     r.add_argument("config")
-    r.add_argument("--duration", type=float, help="stop after S seconds (overrides the config)")
+    r.add_argument("--duration", type=_positive, help="stop after S seconds (overrides the "
+                   "config)")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key, e.g. controller.k0=3.0 (repeatable)")
     r.add_argument("--record", help="MCAP record path (overrides record.path)")
@@ -111,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--speed-z", type=float, default=0.0, help="speed bound along it (m/s)")
     g.add_argument("--z0", type=float, required=True, help="template distance (m)")
     g.add_argument("--f", type=float, required=True, help="focal length (px)")
-    g.add_argument("--depths", type=float, nargs="+", default=[1.0, 3.0, 5.0])
+    g.add_argument("--depths", type=_positive, nargs="+", default=[1.0, 3.0, 5.0])
     g.add_argument("--rate-hz", type=float, default=0.0)
     g.set_defaults(func=_cmd_gain)
 

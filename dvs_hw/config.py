@@ -9,11 +9,19 @@ Errors name the file, the key path and what is allowed.
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from . import registry
 from .controller import ControllerConfig
@@ -58,6 +66,17 @@ class RecordConfig(BaseModel):
     snapshots: int = Field(0, ge=0, description="PNG snapshots spread over the run (0: none)")
     snapshot_dir: str = Field("runs/{name}-{time}-snapshots")
 
+    @field_validator("path", "summary", "snapshot_dir")
+    @classmethod
+    def _placeholders(cls, v: str | None) -> str | None:
+        if v is not None:
+            try:
+                v.format(name="n", time="t")
+            except (KeyError, IndexError, ValueError) as e:
+                raise ValueError(f"{v!r}: only the placeholders {{name}} and {{time}} are "
+                                 f"allowed ({type(e).__name__}: {e})") from None
+        return v
+
 
 class TemplateConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -90,6 +109,22 @@ class RunConfig(BaseModel):
     record: RecordConfig = Field(default_factory=RecordConfig)
     template: TemplateConfig = Field(default_factory=TemplateConfig)
     source: str | None = Field(None, exclude=True, description="the file it came from")
+
+    @model_validator(mode="after")
+    def _gain_vs_rate(self) -> RunConfig:
+        c = self.controller
+        kdt = c.k_max / self.loop.rate_hz
+        if kdt >= 1.0:
+            raise ValueError(
+                f"controller.k_max ({c.k_max:g} 1/s) times the loop period (1/{self.loop.rate_hz:g}"
+                f" s) is {kdt:.2f}: the discrete loop overshoots from 1 and diverges from 2; "
+                f"lower controller.k_max below {self.loop.rate_hz:g} or raise loop.rate_hz")
+        if c.k0 > c.k_max:
+            raise ValueError(f"controller.k0 ({c.k0:g}) exceeds controller.k_max ({c.k_max:g}):"
+                             " the gain would be capped at k_max at every depth")
+        if self.template.source == "rig" and self.rig is None:
+            raise ValueError("template.source=rig needs a `rig:` section")
+        return self
 
     @model_validator(mode="after")
     def _devices(self) -> RunConfig:
@@ -180,7 +215,7 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
 def parse_config(data: dict[str, Any], source: str | None = None,
                  overrides: list[str] | tuple[str, ...] = (), check_plugins: bool = True
                  ) -> RunConfig:
-    data = dict(data)
+    data = copy.deepcopy(data)  # overrides must not leak into the caller's mapping
     for o in overrides:
         apply_override(data, o)
     try:

@@ -16,7 +16,7 @@ import math
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from .types import CameraRates, FloatArray, JointRates, JointState
 
@@ -65,6 +65,13 @@ class KinematicsConfig(BaseModel):
         if n < 1e-9:
             raise ValueError("axis must be non-zero")
         return (v[0] / n, v[1] / n, v[2] / n)
+
+    @model_validator(mode="after")
+    def _independent_axes(self) -> KinematicsConfig:
+        if abs(float(np.dot(self.pan_axis, self.tilt_axis))) > 0.999:
+            raise ValueError(f"pan_axis {self.pan_axis} and tilt_axis {self.tilt_axis} are "
+                             "parallel: the mechanism cannot point in two directions")
+        return self
 
     @field_validator("camera_rotation")
     @classmethod
@@ -115,7 +122,8 @@ class PanTiltKinematics:
         a, b, c, d = self._block(*q)
         det = a * d - b * c
         s_min = self.config.min_singular
-        if abs(det) >= s_min:  # columns are at most unit length, so both singular values >= s_min
+        # columns are at most unit length, so s1 <= sqrt(2) and s2 = |det|/s1 >= |det|/sqrt(2)
+        if abs(det) >= s_min * math.sqrt(2.0):
             return JointRates((d * w1 - b * w2) / det, (-c * w1 + a * w2) / det)
         A = np.array([[a, b], [c, d]])
         U, sv, Vt = np.linalg.svd(A)

@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,20 +27,21 @@ import cv2
 import numpy as np
 
 from .clock import Clock
-from .config import RunConfig
+from .config import ConfigError, RunConfig
 from .controller import Controller
-from .interfaces import Camera, Component, PanTiltActuator, Rig, Tracker
+from .interfaces import Camera, Component, PanTiltActuator, Rig, State, Tracker
 from .kinematics import PanTiltKinematics
 from .record import Recorder
 from .registry import PluginError
 from .safety import Safety
 from .stats import RunningStats, StageTimer, throttled
-from .types import Event, Frame, JointRates, TemplateView, Track
+from .types import Event, Frame, Intrinsics, JointRates, TemplateView, Track
 
 log = logging.getLogger("dvs_hw.loop")
 STAGES = ("capture", "track", "control", "actuate")
 
 EXIT_OK = 0
+EXIT_CONFIG = 2
 EXIT_FAULT = 3
 EXIT_ABORT = 4
 EXIT_SIGINT = 130
@@ -91,9 +93,11 @@ class ServoLoop:
         self.frames = 0
         self.lost = 0
         self.no_frame = 0
-        self.servo_err: list[float] = []
-        self.tracker_err: list[float] = []
-        self.alpha_seen: list[float] = []
+        # bounded: a deployment runs for hours (percentiles over the last 65536 samples)
+        self.servo_err = RunningStats(65536)
+        self.tracker_err = RunningStats(65536)
+        self.alpha_seen = RunningStats(16)
+        self.truth_frames = 0
         self.outcome = LoopOutcome()
         self._stop: str | None = None
         self._stop_code = EXIT_OK
@@ -112,6 +116,9 @@ class ServoLoop:
         self._stopping = False
         self._reset_done = False
         self.device_stats: dict[str, Any] = {}
+        self._last_track: Track | None = None
+        self._intr: Intrinsics | None = None
+        self._missed = 0
         self._next_stats = 0.0
 
     # control from outside ---------------------------------------------------------------
@@ -149,27 +156,37 @@ class ServoLoop:
                 + f" ms (p50/p99) | lost={self.lost}")
 
     def event(self, kind: str, message: str, data: dict[str, Any] | None = None) -> None:
-        ev = Event(kind, self.clock.now_ns(), message, dict(data or {}))
+        self._record_event(Event(kind, self.clock.now_ns(), message, dict(data or {})))
+
+    def _record_event(self, ev: Event) -> None:
         self.outcome.events.append(ev)
         if self.rec is not None:
             self.rec.write("/event", ev.stamp_ns, ev.to_dict())
-        level = logging.WARNING if kind.startswith(("fault", "estop", "overrun")) else logging.INFO
-        log.log(level, "%s: %s", kind, message)
+        level = (logging.WARNING if ev.kind.startswith(("fault", "overrun", "safety", "abort"))
+                 else logging.INFO)
+        log.log(level, "%s: %s", ev.kind, ev.message)
 
     # lifecycle ----------------------------------------------------------------------------
-    def _template(self, first: Frame | None) -> TemplateView:
+    def _template(self) -> TemplateView:
+        """The rig's head-on view where it has one (``auto``/``rig``), else the first frame
+        with ``template.corners``."""
         tc = self.cfg.template
-        if tc.source in ("auto", "rig") and self.dev.rig is not None:
-            tv = self.dev.rig.template_view()
+        d = self.dev
+        if tc.source in ("auto", "rig") and d.rig is not None:
+            tv = self._step(d.rig, "render the template view", d.rig.template_view)
             if tv is not None:
                 return tv
             if tc.source == "rig":
-                raise ValueError("template.source=rig but the rig cannot render a template view")
+                raise ConfigError(f"template.source=rig, but rig plugin {d.rig.name!r} cannot "
+                                  "render a template view: use source first_frame with corners")
         if tc.corners is None:
-            raise ValueError("template: no rig template view; set template.corners (TL, TR, BR,"
-                             " BL pixel corners of the target in the first frame)")
-        if first is None:
-            raise ValueError("template: no first frame")
+            where = ("the rig has no template view; " if d.rig is not None else "")
+            raise ConfigError(f"template: {where}set template.corners (TL, TR, BR, BL pixel "
+                              "corners of the target in the first frame)")
+        if d.rig is not None:
+            d.rig.advance_to(self.clock.now())
+        first = self._step(d.camera, "deliver a first frame",
+                           lambda: d.camera.read(self.cfg.loop.frame_timeout_s))
         return TemplateView(first.image, np.asarray(tc.corners, float), first.intrinsics, tc.z0)
 
     def _step(self, comp: Component | None, what: str, fn: Callable[[], Any]) -> Any:
@@ -184,22 +201,23 @@ class ServoLoop:
         d = self.dev
         if d.rig is not None:
             self._step(d.rig, "configure", d.rig.configure)
+            self._step(d.rig, "activate", d.rig.activate)
         self._step(d.actuator, "configure", d.actuator.configure)
         self._step(d.camera, "configure", d.camera.configure)
-        self.safety = Safety(self.cfg.safety, d.actuator.limits)
+        try:
+            self.safety = Safety(self.cfg.safety, d.actuator.limits)
+        except ValueError as e:
+            raise ConfigError(f"{e} (actuator {d.actuator.name!r})") from None
         self._step(d.camera, "activate", d.camera.activate)
-        first = None
-        if self.cfg.template.source == "first_frame" or d.rig is None:
-            if d.rig is not None:
-                d.rig.advance_to(self.clock.now())
-            first = self._step(d.camera, "deliver a first frame",
-                               lambda: d.camera.read(self.cfg.loop.frame_timeout_s))
         self._step(d.tracker, "configure", d.tracker.configure)
-        template = self._template(first)
+        template = self._template()
         self._step(d.tracker, "initialize from the template",
                    lambda: d.tracker.initialize(template))
         self._step(d.tracker, "activate", d.tracker.activate)
         self._step(d.actuator, "activate", d.actuator.activate)
+        if self.cfg.record.snapshots and not self.duration_s:
+            self.event("warning", "record.snapshots needs a duration (loop.duration_s or "
+                       "--duration): no snapshots this run")
         self.event("start", f"loop started at {self.cfg.loop.rate_hz:g} Hz "
                    f"({'simulated' if self.clock.simulated else 'wall'} clock)",
                    {"rate_hz": self.cfg.loop.rate_hz, "law": self.cfg.controller.law,
@@ -221,14 +239,18 @@ class ServoLoop:
         """Zero rate, deactivate, close; every step attempted whatever the others do."""
         d = self.dev
         now = self.clock.now_ns()
-        try:
-            d.actuator.stop()
-            self.last_command = JointRates.zero()
-            if self.rec is not None:
-                self.rec.write("/command/safe", now, {"pan": 0.0, "tilt": 0.0,
-                                                      "active": ["stop"]})
-        except Exception as e:
-            self.event("fault.stop", f"zero-rate command failed: {type(e).__name__}: {e}")
+        stopped = "actuator was not active"
+        if d.actuator.lifecycle is State.ACTIVE:
+            try:
+                d.actuator.stop()
+                self.last_command = JointRates.zero()
+                stopped = "zero rate sent"
+                if self.rec is not None:
+                    self.rec.write("/command/safe", now, {"pan": 0.0, "tilt": 0.0,
+                                                          "active": ["stop"]})
+            except Exception as e:
+                stopped = "zero rate FAILED"
+                self.event("fault.stop", f"zero-rate command failed: {type(e).__name__}: {e}")
         try:
             d.actuator.deactivate()
         except Exception as e:
@@ -242,7 +264,8 @@ class ServoLoop:
             except Exception as e:
                 self.event("fault.close", f"{comp.kind} {comp.name} close failed: "
                            f"{type(e).__name__}: {e}")
-        self.event("stop", f"actuator stopped and deactivated ({self.outcome.reason})")
+        self.event("stop", f"{stopped}, actuator deactivated ({self.outcome.reason})",
+                   {"zero_sent": stopped == "zero rate sent"})
 
     # the loop -----------------------------------------------------------------------------
     def run(self) -> LoopOutcome:
@@ -259,6 +282,10 @@ class ServoLoop:
             self._loop()
         except KeyboardInterrupt:
             self.outcome.reason, self.outcome.exit_code = "SIGINT received", EXIT_SIGINT
+        except ConfigError as e:
+            self.outcome.reason, self.outcome.exit_code = f"invalid configuration: {e}", \
+                EXIT_CONFIG
+            self.event("fault.config", self.outcome.reason)
         except Exception as e:
             self.outcome.reason = (f"{e}" if isinstance(e, PluginError)
                                    else f"fault in {_culprit(e)}: {type(e).__name__}: {e}")
@@ -266,8 +293,8 @@ class ServoLoop:
             self.outcome.error = traceback.format_exc()
             self.event("fault", self.outcome.reason, {"traceback": self.outcome.error[-4000:]})
         finally:
+            self._stopping = True  # first: a second Ctrl-C must not interrupt the safe stop
             self.t_end = self.clock.now()
-            self._stopping = True
             gc.unfreeze()
             self._safe_stop()
             if main:
@@ -284,91 +311,131 @@ class ServoLoop:
         clock = self.clock
         period = self.period
         self.t_start = clock.now()
+        self._next_stats = self.t_start + 5.0
         deadline = self.t_start
+        tolerance = 0.05 * period  # a tick ending this late is merely late, not an overrun
         end = self.t_start + self.duration_s if self.duration_s else math.inf
         if cfg.record.snapshots and self.duration_s:
             n = cfg.record.snapshots
             self._snap_times = [self.t_start + self.duration_s * (i + 0.5) / n for i in range(n)]
         last_tick: float | None = None
         frame_mode = cfg.loop.trigger == "frame" and not clock.simulated
-        while True:
-            if self._stop is not None:
-                self.outcome.reason, self.outcome.exit_code = self._stop, self._stop_code
-                return
-            if self.rec is not None:  # encode the record in the idle time before the deadline
-                self.rec.pump(None if clock.simulated else
-                              time.perf_counter() + (deadline - clock.now()) - 0.001)
+        recent: deque[float] = deque(maxlen=10)
+        while self._stop is None:
+            self._missed = 0
             if not frame_mode:
-                clock.sleep_until(deadline)
-            now = clock.now()
-            if now >= end - 1e-9:
-                self.outcome.reason = f"duration {self.duration_s:g} s reached"
-                return
-            if not frame_mode:
-                late = now - deadline
-                self.period_error.add(late)
-                if late >= period:
-                    missed = int(late // period)
+                now = clock.now()
+                if now > deadline + tolerance:  # the last tick ran past this deadline: skip
+                    missed = int((now - deadline) // period) + 1  # no burst of catch-up ticks
+                    self._missed = missed
                     self.overruns += missed
                     deadline += missed * period
                     if self._warn():
                         self.event("overrun", f"loop fell behind: skipped {missed} period(s); "
                                    f"{self.overruns} in total", {"missed": missed,
                                                                  "total": self.overruns})
+                self._idle(deadline)
+                clock.sleep_until(deadline)
+                if self._stop is not None:
+                    break
+            now = clock.now()
+            if now >= end - 1e-9:
+                self.outcome.reason = f"duration {self.duration_s:g} s reached"
+                return
+            if not frame_mode:
+                self.period_error.add(max(0.0, now - deadline))
             if last_tick is not None:
                 self._last_period = now - last_tick
                 self.period_stats.add(self._last_period)
+                recent.append(self._last_period)
             last_tick = now
+            # in frame mode a command lasts until the next frame: bound it by that interval
+            dt = max(period, max(recent, default=period)) if frame_mode else period
             t_tick = time.perf_counter()
-            self._tick(now, period)
+            self._tick(now, dt, frame_mode)
             total = time.perf_counter() - t_tick
             self.tick_total.add(total)
             last = self.timer.last
             self.overhead.add(total - last["capture"] - last["track"] - last["actuate"])
             self.ticks += 1
             deadline += period
+            if frame_mode:
+                self._idle(None, budget_s=0.25 * dt)
             if cfg.loop.progress and self._progress():
                 self._show_progress(now)
-            if self.rec is not None and now >= self._next_stats:
-                self._next_stats = now + 5.0
-                self.rec.write("/stats", round(now * 1e9), self.stats_dict())
             if self._stats_requested:
                 self._stats_requested = False
                 sys.stderr.write(self.stats_line() + "\n")
+        self.outcome.reason, self.outcome.exit_code = self._stop, self._stop_code
 
-    def _tick(self, now: float, dt: float) -> None:
+    def _idle(self, deadline: float | None, budget_s: float = 0.0) -> None:
+        """Work that waits for idle time: the record's encoding, the periodic /stats."""
+        if self.rec is None:
+            return
+        clock = self.clock
+        if clock.simulated:
+            until = None
+        elif deadline is not None:
+            until = time.perf_counter() + (deadline - clock.now()) - 0.001
+        else:
+            until = time.perf_counter() + budget_s
+        now = clock.now()
+        if now >= self._next_stats and (until is None or until - time.perf_counter() > 0.005):
+            self._next_stats = now + 5.0
+            self.rec.write("/stats", round(now * 1e9), self.stats_dict())
+        self.rec.pump(until)
+
+    def _call(self, comp: Component, what: str, fn: Callable[..., Any], *args: Any) -> Any:
+        """A device or tracker call in a tick; any failure names the plugin and the call."""
+        try:
+            return fn(*args)
+        except (PluginError, TimeoutError):
+            raise
+        except Exception as e:
+            raise PluginError(f"{comp.kind} plugin {comp.name!r} failed in {what}: "
+                              f"{type(e).__name__}: {e}") from e
+
+    def _tick(self, now: float, dt: float, frame_mode: bool = False) -> None:
         d = self.dev
         safety = self.safety
         assert safety is not None
         now_ns = round(now * 1e9)
         frame: Frame | None = None
         track: Track | None = None
+        # wait for a frame at most what is left of this period (fixed rate) or the watchdog's
+        # timeout (frame-triggered): the last command keeps running while we wait
+        timeout = min(self.cfg.loop.frame_timeout_s,
+                      self.cfg.safety.frame_timeout_s if frame_mode else 0.5 * dt)
         with self.timer.section("capture"):  # a simulated world steps here: it is the device
             if d.rig is not None:
-                d.rig.advance_to(now)
+                self._call(d.rig, "advance_to()", d.rig.advance_to, now)
             try:
-                frame = d.camera.read(self.cfg.loop.frame_timeout_s)
+                frame = self._call(d.camera, "read()", d.camera.read, timeout)
             except TimeoutError:
                 self.no_frame += 1
         t_read = time.perf_counter()
         if frame is not None:
             safety.saw_frame(frame.stamp_ns)
             self.frames += 1
+            self._intr = frame.intrinsics
             with self.timer.section("track"):
-                track = d.tracker.update(frame)
+                track = self._call(d.tracker, "update()", d.tracker.update, frame)
+            self._last_track = track
         else:
             self.timer.last["track"] = 0.0
+        # no new frame this tick: act on the last track until the watchdog calls it stale
+        use = track if track is not None else self._last_track
         t0 = time.perf_counter()
-        state = d.actuator.state()
+        state = self._call(d.actuator, "state()", d.actuator.state)
         t_state = time.perf_counter() - t0
         with self.timer.section("control"):
-            rates = self.controller.step(track, frame.intrinsics) if (
-                track is not None and frame is not None) else None
+            rates = (self.controller.step(use, self._intr)
+                     if use is not None and self._intr is not None else None)
             desired = self.kin.to_joint(rates, state) if rates is not None else None
-            ok = track is not None and track.ok
+            ok = use is not None and use.ok
             res = safety.filter(desired, state, now_ns, dt, ok)
         t0 = time.perf_counter()
-        d.actuator.command(res.rates)
+        self._call(d.actuator, "command()", d.actuator.command, res.rates)
         t_written = time.perf_counter()
         self.last_command = res.rates
         act = t_state + (t_written - t0)
@@ -385,7 +452,7 @@ class ServoLoop:
             self._reset_done = False
         elif ra is not None and not self._reset_done and safety.lost_for(now_ns) >= ra:
             self._reset_done = True
-            d.tracker.reset()
+            self._call(d.tracker, "reset()", d.tracker.reset)
             self.event("reacquire", f"target lost for {ra:g} s: tracker reset, searching the "
                        "whole image")
         if res.abort:
@@ -400,20 +467,19 @@ class ServoLoop:
             self.lost += 1
         truth = frame.truth if frame is not None else None
         if truth is not None and truth.visible:
-            self.servo_err.append(math.hypot(*truth.centroid))
+            self.truth_frames += 1
+            self.servo_err.add(math.hypot(*truth.centroid))
             if track is not None and track.ok:
-                self.tracker_err.append(math.hypot(track.centroid[0] - truth.centroid[0],
-                                                   track.centroid[1] - truth.centroid[1]))
+                self.tracker_err.add(math.hypot(track.centroid[0] - truth.centroid[0],
+                                                track.centroid[1] - truth.centroid[1]))
         elif track is not None and track.ok:
-            self.servo_err.append(math.hypot(*track.centroid))
+            self.servo_err.add(math.hypot(*track.centroid))
         if track is not None and track.ok:
             a = track.alpha(self.cfg.controller.alpha_source)
             if math.isfinite(a):
-                self.alpha_seen.append(a)
+                self.alpha_seen.add(a)
         for ev in safety.drain_events():
-            self.outcome.events.append(ev)
-            if self.rec is not None:
-                self.rec.write("/event", ev.stamp_ns, ev.to_dict())
+            self._record_event(ev)
         if frame is not None and self._snap_times and now_ns * 1e-9 >= self._snap_times[0]:
             self._snap_times.pop(0)
             self._snapshot(frame, track)
@@ -423,7 +489,7 @@ class ServoLoop:
         last = self.timer.last
         rec.write("/tick", now_ns, {
             "seq": self.ticks, "t": now_ns * 1e-9 - self.t_start,
-            "period_s": self._last_period, "missed": self.overruns,
+            "period_s": self._last_period, "missed": self._missed,
             "latency_ms": self._last_latency * 1e3 if frame is not None else None,
             "stage_ms": {k: v * 1e3 for k, v in last.items()}})
         if track is not None:
@@ -477,7 +543,7 @@ class ServoLoop:
     def _show_progress(self, now: float) -> None:
         t = now - self.t_start
         total = f"/{self.duration_s:g}" if self.duration_s else ""
-        err = self.servo_err[-1] if self.servo_err else float("nan")
+        err = self.servo_err.last
         line = (f"t={t:6.1f}{total} s  ticks={self.ticks}  err={err:6.1f} px  "
                 f"lost={self.lost}  overruns={self.overruns}")
         if sys.stderr.isatty():

@@ -72,6 +72,7 @@ class Recorder:
         self._epoch_offset = time.time_ns() - t0_ns
         self.max_pending = max_pending
         self.count = 0
+        self.dropped = 0
         self.error: BaseException | None = None
         self._closed = False
         self._lock = threading.Lock()  # plugins may emit events from their own threads
@@ -128,8 +129,9 @@ class Recorder:
             self._w.add_message(self._channel(topic), log_time=t, publish_time=t,
                                 data=json.dumps(msg, default=_json_default).encode())
             self.count += 1
-        except Exception as e:  # one bad message must not lose the record; reported at close
+        except Exception as e:  # one bad message must not lose the record; counted, reported
             self.error = e
+            self.dropped += 1
 
     def close(self) -> None:
         """Drain, write the MCAP summary and footer, close the file. Idempotent."""

@@ -52,9 +52,13 @@ def names(kind: str) -> list[str]:
 
 
 def _find(kind: str, name: str) -> md.EntryPoint:
-    for ep in _entry_points(kind):
-        if ep.name == name:
-            return ep
+    found = [ep for ep in _entry_points(kind) if ep.name == name]
+    if len({ep.value for ep in found}) > 1:
+        dists = ", ".join(f"{ep.dist.name if ep.dist else '?'} ({ep.value})" for ep in found)
+        raise PluginError(f"{kind} plugin name {name!r} is registered by more than one "
+                          f"distribution: {dists}; uninstall one")
+    if found:
+        return found[0]
     known = ", ".join(names(kind)) or "none installed"
     raise PluginError(
         f"no {kind} plugin named {name!r} (installed: {known}). Install the distribution that "

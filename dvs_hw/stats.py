@@ -15,7 +15,7 @@ import numpy as np
 class RunningStats:
     """Welford's online mean and variance, min, max; p50/p99 over the last ``window`` samples."""
 
-    __slots__ = ("_m2", "_window", "count", "max", "mean", "min")
+    __slots__ = ("_m2", "_window", "count", "last", "max", "mean", "min")
 
     def __init__(self, window: int = 4096) -> None:
         self.count = 0
@@ -23,6 +23,7 @@ class RunningStats:
         self._m2 = 0.0
         self.min = math.inf
         self.max = -math.inf
+        self.last = math.nan
         self._window: deque[float] = deque(maxlen=window)
 
     def add(self, x: float) -> None:
@@ -34,25 +35,38 @@ class RunningStats:
             self.min = x
         if x > self.max:
             self.max = x
+        self.last = x
         self._window.append(x)
 
     @property
     def std(self) -> float:
         return math.sqrt(self._m2 / (self.count - 1)) if self.count > 1 else 0.0
 
-    def percentile(self, q: float) -> float:
-        if not self._window:
+    @property
+    def rms(self) -> float:
+        """Root mean square of all samples: sqrt(variance + mean^2), online."""
+        if self.count == 0:
             return math.nan
-        return float(np.percentile(np.fromiter(self._window, float), q))
+        return math.sqrt(self._m2 / self.count + self.mean * self.mean)
+
+    def percentiles(self, *qs: float) -> list[float]:
+        """Percentiles over the window, in one pass."""
+        if not self._window:
+            return [math.nan] * len(qs)
+        return [float(x) for x in np.percentile(np.fromiter(self._window, float), qs)]
+
+    def percentile(self, q: float) -> float:
+        return self.percentiles(q)[0]
 
     def summary(self, scale: float = 1.0) -> dict[str, Any]:
         if self.count == 0:
             return {"count": 0, "mean": None, "std": None, "min": None, "max": None,
                     "p50": None, "p99": None}
+        p50, p99 = self.percentiles(50, 99)
         return {
             "count": self.count, "mean": self.mean * scale, "std": self.std * scale,
             "min": self.min * scale, "max": self.max * scale,
-            "p50": self.percentile(50) * scale, "p99": self.percentile(99) * scale,
+            "p50": p50 * scale, "p99": p99 * scale,
         }
 
 

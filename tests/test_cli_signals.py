@@ -75,3 +75,20 @@ def test_sigusr1_prints_stats_on_demand(tmp_path, base_cfg):
             p.kill()
     assert "[stats] ticks=" in err and "capture=" in err
     assert p.returncode == 130
+
+
+def test_second_ctrl_c_still_stops_safely(tmp_path, base_cfg):
+    p, rec, summ = _start(tmp_path, base_cfg)
+    try:
+        _wait_for_ticks(rec, p)
+        p.send_signal(signal.SIGINT)
+        p.send_signal(signal.SIGINT)
+        _out, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, err
+    msgs = list(read_record(rec))
+    events = [m for t, _, m in msgs if t == "/event"]
+    assert events[-1]["kind"] == "stop" and events[-1]["data"]["zero_sent"] is True
+    assert json.loads(summ.read_text())["last_command"] == {"pan": 0.0, "tilt": 0.0}

@@ -67,6 +67,37 @@ def test_needs_devices():
         parse_config({"tracker": {"plugin": "threshold"}})
 
 
+def test_overrides_leave_the_input_mapping_alone(base_cfg):
+    import copy
+
+    before = copy.deepcopy(base_cfg)
+    parse_config(base_cfg, overrides=["controller.k0=1.5", "rig.trajectory.position=[2, 0, 0]"])
+    assert base_cfg == before
+
+
+def test_cross_section_checks(base_cfg):
+    with pytest.raises(ConfigError, match=r"k_max .* diverges"):
+        parse_config(base_cfg, overrides=["loop.rate_hz=5"])
+    with pytest.raises(ConfigError, match="exceeds controller.k_max"):
+        parse_config(base_cfg, overrides=["controller.k0=25"])
+    with pytest.raises(ConfigError, match=r"only the placeholders \{name\} and \{time\}"):
+        parse_config(base_cfg, overrides=["record.path=runs/{date}.mcap"])
+    with pytest.raises(ConfigError, match="parallel"):
+        parse_config(base_cfg, overrides=["kinematics.tilt_axis=[0, 0, 1]"])
+    with pytest.raises(ConfigError, match="initial_deg"):
+        parse_config(base_cfg, overrides=["rig.joints.initial_deg=[0, 80]"])
+
+
+def test_sim_clock_needs_a_simulated_rig():
+    from dvs_hw.app import choose_clock
+
+    cfg = parse_config({"camera": {"plugin": "opencv", "source": "/dev/video0"},
+                        "actuator": {"plugin": "dryrun"}, "tracker": {"plugin": "threshold"},
+                        "loop": {"clock": "sim"}})
+    with pytest.raises(ConfigError, match="clock=sim needs a simulated rig"):
+        choose_clock(cfg)
+
+
 def test_overrides(base_cfg):
     cfg = parse_config(base_cfg, overrides=["controller.k0=1.5", "loop.rate_hz=60",
                                             "rig.trajectory.position=[2, 0, 0]"])
@@ -102,12 +133,11 @@ def test_shipped_configs_validate():
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1] / "configs"
-    for p in sorted(root.glob("*.yaml")):
-        from dvs_hw.registry import PluginError
+    import re
 
+    for p in sorted(root.glob("*.yaml")):
         try:
             load_config(p)
         except ConfigError as e:
             # a config whose backend plugin is not installed is the only acceptable failure
-            assert "failed to import" in str(e) or "no " in str(e), (p, e)
-            assert not isinstance(e, PluginError)
+            assert re.search(r"no \w+ plugin named|failed to import", str(e)), (p, e)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 
@@ -19,27 +20,32 @@ def _devices(cfg, clock):
     return build_devices(cfg, BuildContext(clock=clock))
 
 
-def test_overruns_counted_and_skipped_on_simulated_clock(base_cfg):
+@pytest.mark.parametrize(("stall", "missed"), [(0.5, 0), (1.5, 1), (1.9, 1), (2.5, 2),
+                                               (3.5, 3)])
+def test_overruns_counted_and_skipped_on_simulated_clock(base_cfg, stall, missed):
+    """A tick that takes ``stall`` periods skips every deadline it ran past: the next tick
+    runs at the next deadline still ahead, never as a catch-up burst."""
     cfg = parse_config(base_cfg)
     clock = SimClock()
     dev = _devices(cfg, clock)
     period = 1 / 30
     orig = dev.tracker.on_update
+    starts = []
     calls = {"n": 0}
 
     def slow_update(frame):
         calls["n"] += 1
+        starts.append(clock.now())
         if calls["n"] == 10:
-            clock._t += 2.5 * period  # this tick takes 2.5 periods
-        if calls["n"] == 20:
-            clock._t += 3.5 * period
+            clock._t += stall * period  # this tick takes `stall` periods
         return orig(frame)
 
     dev.tracker.on_update = slow_update
     s = run_loop(cfg, duration_s=1.0, devices=dev, clock=clock)
-    assert s["overruns"] == 1 + 2
-    # no burst of catch-up ticks: 30 deadlines in 1 s, minus the 3 skipped
-    assert s["ticks"] == 30 - 3
+    assert s["overruns"] == missed
+    assert s["ticks"] == 30 - missed
+    gaps = [b - a for a, b in itertools.pairwise(starts)]
+    assert min(gaps) >= period - 1e-9  # no two ticks closer than one period
     assert s["exit"]["code"] == 0
 
 
@@ -63,6 +69,8 @@ def test_plugin_exception_stops_safely_and_keeps_the_record(base_cfg, tmp_path):
     assert s["exit"]["code"] == EXIT_FAULT
     assert "tracker exploded" in s["exit"]["reason"]
     assert s["last_command"] == {"pan": 0.0, "tilt": 0.0}
+    assert dev.actuator.commands[-1].is_zero()  # what the device got, not just the record
+    assert dev.rig.joints.cmd.tolist() == [0.0, 0.0]
     msgs = list(read_record(rec))
     cmds = [m for t, _, m in msgs if t == "/command/safe"]
     assert cmds[-1]["pan"] == 0.0 and cmds[-1]["tilt"] == 0.0 and cmds[-1]["active"] == ["stop"]
@@ -185,3 +193,77 @@ def test_reacquire_policy_resets_tracker_after_loss(base_cfg):
     assert s["safety_events"]["target_lost"] == 1
     assert s["tracking"]["lost"] > 30
     assert s["last_command"] is not None
+
+
+def test_camera_stall_reuses_last_track_then_watchdog_stops(base_cfg):
+    """Frames stop arriving: reads never block past half a period, the loop acts on the last
+    track until the frame is older than safety.frame_timeout_s, then the watchdog zeroes."""
+    base_cfg["rig"]["trajectory"] = {"type": "lateral_sweep", "amplitude": 0.5}
+    base_cfg["safety"] = {"frame_timeout_s": 0.3}
+    cfg = parse_config(base_cfg)
+    clock = SimClock()
+    dev = _devices(cfg, clock)
+    orig = dev.camera.on_read
+    timeouts = []
+
+    def stalling_read(timeout):
+        timeouts.append(timeout)
+        if clock.now() > 1.0:
+            raise TimeoutError("no frame")
+        return orig(timeout)
+
+    dev.camera.on_read = stalling_read
+    s = run_loop(cfg, duration_s=2.0, devices=dev, clock=clock)
+    assert max(timeouts[1:]) <= 0.5 / 30 + 1e-9  # never waits past the period
+    cmds = dev.actuator.commands
+    by_t = list(zip([i / 30 for i in range(len(cmds))], cmds, strict=False))
+    moving_after_stall = [c for t, c in by_t if 1.0 < t < 1.25]
+    assert moving_after_stall and not all(c.is_zero() for c in moving_after_stall)
+    assert all(c.is_zero() for t, c in by_t if t > 1.4)
+    assert s["safety_events"]["watchdog"] == 1
+    assert s["tracking"]["no_frame"] >= 25
+
+
+def test_frame_mode_bounds_position_by_the_frame_interval(base_cfg):
+    """Frame-triggered at 1 kHz nominal with a 50 Hz camera: each command lasts a frame
+    interval, so the position bound must use it, not 1 ms, or the joint overshoots."""
+    import math as m
+
+    base_cfg["rig"].update(frame_rate_hz=50.0, joints={"lag_s": 0.0, "accel_max": 1000.0},
+                           trajectory={"type": "static", "position": [3.0, -1.0, 0.0]})
+    base_cfg["loop"].update(clock="wall", trigger="frame", rate_hz=1000)
+    base_cfg["controller"].update(k0=8.0, k_max=100.0)
+    base_cfg["safety"] = {"soft_limits_deg": [-5, 5, -20, 20], "limit_margin_deg": 0.0,
+                          "accel_max": [1000.0, 1000.0]}
+    cfg = parse_config(base_cfg)
+    clock = __import__("dvs_hw.clock", fromlist=["WallClock"]).WallClock()
+    dev = _devices(cfg, clock)
+    states = []
+    orig = dev.actuator.on_state
+
+    def spy():
+        st = orig()
+        states.append(st.pan)
+        return st
+
+    dev.actuator.on_state = spy
+    s = run_loop(cfg, duration_s=1.5, devices=dev, clock=clock)
+    assert s["exit"]["code"] == 0
+    assert min(states) >= m.radians(-5) - 0.002
+    assert min(states) < m.radians(-4.5)  # it did drive to the limit
+
+
+def test_auto_template_from_first_frame_when_rig_has_no_view(base_cfg):
+    cfg0 = parse_config(base_cfg)
+    dev0 = _devices(cfg0, SimClock())
+    dev0.rig.configure()
+    corners = dev0.rig.template_view().corners.tolist()
+    base_cfg["template"] = {"corners": corners, "z0": 3.0}
+    base_cfg["tracker"] = {"plugin": "threshold"}
+    cfg = parse_config(base_cfg)
+    clock = SimClock()
+    dev = _devices(cfg, clock)
+    dev.rig.template_view = lambda: None  # a third-party rig without a template renderer
+    s = run_loop(cfg, duration_s=0.5, devices=dev, clock=clock)
+    assert s["exit"]["code"] == 0 and s["tracking"]["lost"] == 0
+    assert s["alpha"]["max"] == pytest.approx(1.0, rel=0.03)

@@ -66,11 +66,20 @@ def test_joint_limits_hold():
     assert st.pan_rate == 0.0
 
 
-def test_lag_and_acceleration_bound():
-    r = rig(joints={"lag_s": 0.05, "accel_max": 10.0})
+def test_acceleration_bound():
+    r = rig(joints={"lag_s": 0.0, "accel_max": 10.0})
     r.actuator().command(JointRates(1.0, 0.0))
     r.advance_to(0.01)
-    assert r.actuator().state().pan_rate <= 10.0 * 0.01 + 1e-9
+    assert r.actuator().state().pan_rate == pytest.approx(10.0 * 0.01)
+
+
+def test_first_order_lag():
+    r = rig(joints={"lag_s": 0.05, "accel_max": 1e6})
+    r.actuator().command(JointRates(1.0, 0.0))
+    r.advance_to(0.05)  # one time constant: 1 - 1/e of the step, within discretisation
+    assert r.actuator().state().pan_rate == pytest.approx(1 - math.exp(-1), abs=0.01)
+    r.advance_to(0.5)
+    assert r.actuator().state().pan_rate == pytest.approx(1.0, abs=1e-3)
 
 
 def test_degradations_are_deterministic():

@@ -35,7 +35,7 @@ def test_unserialisable_message_reported_not_fatal(tmp_path):
     r.write("/tick", 0, {"bad": object()})
     r.write("/tick", 1, {"seq": 1})
     r.close()
-    assert isinstance(r.error, TypeError)
+    assert isinstance(r.error, TypeError) and r.dropped == 1 and r.count == 1
     assert [m for _, _, m in read_record(tmp_path / "r.mcap")] == [{"seq": 1}]
     with pytest.raises(FileNotFoundError):
         list(read_record(tmp_path / "missing.mcap"))

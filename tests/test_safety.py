@@ -52,8 +52,8 @@ def test_soft_limits_within_device_limits():
     q = math.radians(10)
     r = s.filter(JointRates(0.5, 0.0), JointState(q, 0.0), 0, DT, True)
     assert r.rates.pan == pytest.approx(0.0, abs=1e-9)
-    with pytest.raises(ValueError, match="soft_limits_deg"):
-        Safety(SafetyConfig(soft_limits_deg=(10, -10, -5, 5)), LIM)
+    with pytest.raises(ValueError, match="each min must be below its max"):
+        SafetyConfig(soft_limits_deg=(10, -10, -5, 5))
 
 
 def test_watchdog_on_stale_frame():
@@ -67,6 +67,40 @@ def test_watchdog_on_stale_frame():
     assert not r.rates.is_zero()
     kinds = [e.kind for e in s.drain_events()]
     assert kinds == ["safety.watchdog", "safety.watchdog.end"]
+
+
+def test_hold_is_an_immediate_zero_whatever_the_acceleration_limit():
+    s = Safety(SafetyConfig(accel_max=(5.0, 5.0), limit_margin_deg=0.0), LIM)
+    s.saw_frame(0)
+    for i in range(100):  # ramp up to 0.9 rad/s under the acceleration limit
+        r = s.filter(JointRates(0.9, 0.0), JointState(0, 0), i, DT, True)
+    assert r.rates.pan == pytest.approx(0.9)
+    r = s.filter(None, JointState(0, 0), 101, DT, False)
+    assert r.rates.is_zero() and r.active == ("target_lost",)
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_desired_rate_holds(bad):
+    s = make()
+    r = s.filter(JointRates(bad, 0.1), JointState(0, 0), 0, DT, True)
+    assert r.rates.is_zero() and "nonfinite" in r.active
+    assert s.drain_events()[0].kind == "safety.nonfinite"
+
+
+@pytest.mark.parametrize("kw", [{"rate_max": (-1.0, 1.0)}, {"rate_max": (0.0, 1.0)},
+                                {"accel_max": (-1.0, 1.0)}, {"accel_max": (0.0, 0.0)}])
+def test_non_positive_limits_rejected(kw):
+    with pytest.raises(ValueError, match="greater than 0"):
+        SafetyConfig(**kw)
+
+
+def test_empty_limit_range_rejected():
+    # soft limits that do not overlap the device's: nowhere to go
+    with pytest.raises(ValueError, match="no room for the pan joint"):
+        Safety(SafetyConfig(soft_limits_deg=(100, 120, -5, 5)), LIM)
+    # a margin wider than half the range
+    with pytest.raises(ValueError, match="no room for the tilt joint"):
+        Safety(SafetyConfig(soft_limits_deg=(-10, 10, -0.2, 0.2), limit_margin_deg=0.5), LIM)
 
 
 def test_target_lost_holds_and_watchdog_after_track_timeout():

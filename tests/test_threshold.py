@@ -73,3 +73,38 @@ def test_update_refused_before_activate():
     t.initialize(r.template_view())
     with pytest.raises(LifecycleError, match="activate"):
         t.update(cam.read())
+
+
+def test_template_area_ignores_same_colour_objects_outside_the_region():
+    import cv2
+
+    r, _cam, _ = setup((3.0, 0.0, 0.0))
+    tv = r.template_view()
+    img = tv.image.copy()
+    # a large orange patch elsewhere in the template view
+    cv2.rectangle(img, (5, 5), (90, 90), tuple(int(x) for x in img[120, 160]), -1)
+    tv.image = img
+    t = ThresholdTracker()
+    t.initialize(tv)
+    from dvs_hw.geometry import polygon_area
+
+    assert pytest.approx(polygon_area(tv.corners), rel=0.05) == t.A0
+
+
+def test_config_checks():
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match="both hsv_low and hsv_high"):
+        ThresholdConfig(hsv_low=(0, 0, 0))
+    with pytest.raises(ValidationError, match="roi_scale"):
+        ThresholdConfig(roi_scale=0.5)
+    with pytest.raises(ValidationError, match="less than or equal to 89"):
+        ThresholdConfig(hue_margin=90)
+    ThresholdConfig(roi_scale=0)  # whole image every frame
+
+
+def test_whole_image_search_mode():
+    _r, cam, t = setup((3.0, 0.3, 0.0), roi_scale=0)
+    f = cam.read()
+    k = t.update(f)
+    assert k.ok and abs(k.centroid[0] - f.truth.centroid[0]) < 1.0

@@ -14,7 +14,7 @@ from typing import Literal
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ..context import BuildContext
 from ..geometry import PlanarTarget, plane_homography
@@ -46,6 +46,16 @@ class JointModel(BaseModel):
     accel_max: float = Field(30.0, gt=0, description="rad/s^2, each joint")
     lag_s: float = Field(0.02, ge=0, description="first-order velocity lag time constant (s)")
     initial_deg: tuple[float, float] = (0.0, 0.0)
+
+    @model_validator(mode="after")
+    def _order(self) -> JointModel:
+        if self.pan_min_deg >= self.pan_max_deg or self.tilt_min_deg >= self.tilt_max_deg:
+            raise ValueError("each joint's min must be below its max")
+        p, t = self.initial_deg
+        if not (self.pan_min_deg <= p <= self.pan_max_deg
+                and self.tilt_min_deg <= t <= self.tilt_max_deg):
+            raise ValueError(f"initial_deg {list(self.initial_deg)} lies outside the limits")
+        return self
 
     def limits(self) -> JointLimits:
         r = math.radians

@@ -15,7 +15,7 @@ from typing import Literal
 
 import cv2
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from ..interfaces import PluginConfig, Tracker
 from ..types import Frame, Image, TemplateView, Track
@@ -27,14 +27,24 @@ class ThresholdConfig(PluginConfig):
     hsv_low: tuple[int, int, int] | None = Field(
         None, description="lower HSV bound (OpenCV scale H 0-180); None: learnt from template")
     hsv_high: tuple[int, int, int] | None = None
-    hue_margin: int = Field(8, ge=0, le=90, description="hue margin around the template's")
+    hue_margin: int = Field(8, ge=0, le=89, description="hue margin around the template's")
     min_saturation: int = Field(80, ge=0, le=255)
     min_value: int = Field(30, ge=0, le=255)
     otsu_polarity: Literal["bright", "dark"] = "bright"
-    roi_scale: float = Field(2.0, ge=1.0, description="search window, in blob sizes; 0 = full")
+    roi_scale: float = Field(2.0, ge=0.0, description="search window around the last blob, in"
+                             " blob sizes (>= 1); 0: always search the whole image")
     min_area_ratio: float = Field(0.05, gt=0, description="lost below this fraction of A0")
     border_px: int = Field(1, ge=0, description="a blob this close to the border is leaving")
     morph_px: int = Field(3, ge=0, description="opening kernel to drop speckle")
+
+    @model_validator(mode="after")
+    def _check(self) -> ThresholdConfig:
+        if (self.hsv_low is None) != (self.hsv_high is None):
+            raise ValueError("give both hsv_low and hsv_high, or neither (learnt from the "
+                             "template)")
+        if 0 < self.roi_scale < 1:
+            raise ValueError(f"roi_scale {self.roi_scale}: use 0 (whole image) or >= 1")
+        return self
 
 
 def hsv_mask(bgr: Image, low: Image, high: Image
@@ -48,9 +58,11 @@ def hsv_mask(bgr: Image, low: Image, high: Image
     return cv2.bitwise_or(a, b)
 
 
-def largest_blob(mask: Image) -> tuple[Image | None, float]:
-    """Outer contour of the largest connected region and its enclosed area (px^2)."""
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+def largest_blob(mask: Image, offset: tuple[int, int] = (0, 0)) -> tuple[Image | None, float]:
+    """Outer contour of the largest connected region and its enclosed area (px^2); contour
+    points are shifted by ``offset`` (a window's origin in the full image)."""
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE,
+                                   offset=offset)
     if not contours:
         return None, 0.0
     areas = [cv2.contourArea(c) for c in contours]
@@ -118,8 +130,10 @@ class ThresholdTracker(Tracker):
                 lo, hi = (h - c.hue_margin) % 180, (h + c.hue_margin) % 180
                 self._low = np.array([lo, c.min_saturation, c.min_value], np.uint8)
                 self._high = np.array([hi, 255, 255], np.uint8)
-        mask = self._segment(template.image, None)
-        contour, area = largest_blob(mask)
+        mask, _ = self._segment(template.image, None)
+        # only what lies in the target's region counts: other objects of the same colour
+        # in the template view must not set the reference area
+        contour, area = largest_blob(cv2.bitwise_and(mask, region))
         if contour is None or area <= 0:
             raise ValueError("threshold tracker: no target found in the template view; check the "
                              "HSV range or the template corners")
@@ -128,7 +142,8 @@ class ThresholdTracker(Tracker):
         self._roi = None
 
     def _segment(self, image: Image, roi: tuple[int, int, int, int] | None
-                 ) -> Image:
+                 ) -> tuple[Image, tuple[int, int]]:
+        """The mask of the window ``roi`` (whole image if None) and the window's origin."""
         c = self.cfg
         x0, y0, x1, y1 = roi if roi is not None else (0, 0, image.shape[1], image.shape[0])
         sub = image[y0:y1, x0:x1]
@@ -143,23 +158,18 @@ class ThresholdTracker(Tracker):
             _, m = cv2.threshold(g, 0, 255, flag | cv2.THRESH_OTSU)
         if self._kernel is not None:
             m = cv2.morphologyEx(m, cv2.MORPH_OPEN, self._kernel)
-        if roi is None:
-            return m
-        full = np.zeros(image.shape[:2], np.uint8)
-        full[y0:y1, x0:x1] = m
-        return full
+        return m, (x0, y0)
 
     def on_update(self, frame: Frame) -> Track:
         t0 = time.perf_counter()
         c = self.cfg
         img = frame.image
         h, w = img.shape[:2]
-        mask = self._segment(img, self._roi)
-        contour, area = largest_blob(mask)
+        contour, area = largest_blob(*self._segment(img, self._roi))
         if self._roi is not None and (contour is None or area < c.min_area_ratio * self.A0
                                       or _touches(_rect(contour), self._roi, w, h)):
-            mask = self._segment(img, None)  # lost in, or cut by, the window: search everything
-            contour, area = largest_blob(mask)
+            # lost in, or cut by, the window: search everything
+            contour, area = largest_blob(*self._segment(img, None))
         ms = (time.perf_counter() - t0) * 1e3
         if contour is None or area < c.min_area_ratio * self.A0:
             self._roi = None
