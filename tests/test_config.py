@@ -78,7 +78,7 @@ def test_overrides_leave_the_input_mapping_alone(base_cfg):
 def test_cross_section_checks(base_cfg):
     with pytest.raises(ConfigError, match=r"k_max .* diverges"):
         parse_config(base_cfg, overrides=["loop.rate_hz=5"])
-    with pytest.raises(ConfigError, match="exceeds controller.k_max"):
+    with pytest.raises(ConfigError, match=r"exceeds controller\.k_max"):
         parse_config(base_cfg, overrides=["controller.k0=25"])
     with pytest.raises(ConfigError, match=r"only the placeholders \{name\} and \{time\}"):
         parse_config(base_cfg, overrides=["record.path=runs/{date}.mcap"])
