@@ -1,8 +1,9 @@
 """Benchmark the built-in warp trackers on the planar rig: ms per frame (median, p95), corner
 error and alpha error at widths 160/320/480/640 (4:3), initialised from the previous frame
-(warm) and from identity (cold: the template's own position, as the paper's Fig. 8), plus the
-rotation-in-place sweep (raw vs rectified alpha, the paper's Fig. 4). Prints a table, writes a
-PNG plot, prints one JSON line.
+(warm) and from identity (cold: the template's own position, as the paper's Fig. 8; the
+global search is off there, so "lost" counts the frames the alignment alone does not converge
+on), plus the rotation-in-place sweep (raw vs rectified alpha, the paper's Fig. 4). Prints a
+table, writes a PNG plot, prints one JSON line.
 
     .venv/bin/python tools/bench_trackers.py [--frames 120] [--out bench_trackers.png]
 
@@ -18,29 +19,38 @@ import json
 import math
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from dvs_hw.planar import PlanarConfig, PlanarRig
-from dvs_hw.trackers.aruco import ArucoTracker  # noqa: F401  (registered; needs a marker)
+from dvs_hw.trackers.aruco import ArucoConfig, ArucoTracker
 from dvs_hw.trackers.segmentation import SegmentationConfig, SegmentationTracker
 from dvs_hw.trackers.template import TemplateConfig, TemplateTracker
 from dvs_hw.trajectory import target_rotation
 from dvs_hw.types import Frame
 
+# each factory takes ``cold``: from identity the global search is off (the template tracker's
+# re-detection would otherwise hide what the alignment alone converges from)
 TRACKERS: dict[str, Any] = {
-    "template/ic": lambda: TemplateTracker(TemplateConfig(method="ic")),
-    "template/esm": lambda: TemplateTracker(TemplateConfig(method="esm")),
-    "template/ecc": lambda: TemplateTracker(TemplateConfig(method="ecc")),
-    "template/se3": lambda: TemplateTracker(TemplateConfig(method="se3")),
-    "segmentation/gn": lambda: SegmentationTracker(SegmentationConfig(method="gn")),
+    "template/ic": lambda cold: TemplateTracker(TemplateConfig(method="ic", redetect=not cold)),
+    "template/esm": lambda cold: TemplateTracker(TemplateConfig(method="esm", redetect=not cold)),
+    "template/ecc": lambda cold: TemplateTracker(TemplateConfig(method="ecc", redetect=not cold)),
+    "template/se3": lambda cold: TemplateTracker(TemplateConfig(method="se3", redetect=not cold)),
+    "segmentation/gn": lambda cold: SegmentationTracker(SegmentationConfig(method="gn")),
+    # on the same motion with the printed marker of configs/planar-aruco.yaml as the texture;
+    # a fresh detection every frame, so "identity" is the same as "previous"
+    "aruco": lambda cold: ArucoTracker(ArucoConfig()),
 }
+MARKER = str(Path(__file__).resolve().parents[1] / "configs" / "textures"
+             / "aruco-4x4_50-id0.png")
 
 
-def sequence(width: int, n: int, kind: str = "mixed") -> tuple[Any, list[Frame]]:
+def sequence(width: int, n: int, kind: str = "mixed", texture: str = "default"
+             ) -> tuple[Any, list[Frame]]:
     rig = PlanarRig(PlanarConfig(width=width, height=width * 3 // 4, target_size=(1.08, 1.08),
-                                 z0=3.0, noise_std=2.0, seed=1))
+                                 z0=3.0, noise_std=2.0, seed=1, texture=texture))
     rig.configure()
     tv = rig.template_view()
     R_wc = rig.kin.camera_rotation(0.0, 0.0)
@@ -64,24 +74,27 @@ def sequence(width: int, n: int, kind: str = "mixed") -> tuple[Any, list[Frame]]
 
 
 def run(make: Any, tv: Any, frames: list[Frame], cold: bool) -> dict[str, Any]:
-    t = make()
+    t = make(cold)
     t.initialize(tv)
     t.activate()
     ms, err, aerr, lost = [], [], [], 0
     for f in frames:
-        if cold:
-            t.H, t.H_prev = np.eye(3), None  # start from identity every frame
-            if hasattr(t, "_pose_RT"):
-                t._pose_RT = None
+        if cold:  # start from identity every frame: no previous warp, velocity or level hint
+            t.H = np.eye(3)
+            for attr in ("H_prev", "_pose_RT", "_last_corr"):
+                if hasattr(t, attr):
+                    setattr(t, attr, None)
         t0 = time.perf_counter()
         tr = t.update(f)
         ms.append((time.perf_counter() - t0) * 1e3)
         if not tr.ok:
             lost += 1
             continue
-        err.append(float(np.sqrt(np.mean(np.sum((tr.corners - f.truth.corners) ** 2, 1)))))
+        gt = f.truth
+        assert gt is not None and tr.corners is not None
+        err.append(float(np.sqrt(np.mean(np.sum((tr.corners - gt.corners) ** 2, 1)))))
         if tr.alpha_rectified is not None:
-            aerr.append(abs(tr.alpha_rectified / f.truth.alpha - 1))
+            aerr.append(abs(tr.alpha_rectified / gt.alpha - 1))
     m = np.array(ms[1:])
     return {"ms_median": float(np.median(m)), "ms_p95": float(np.percentile(m, 95)),
             "err_median_px": float(np.median(err)) if err else math.nan,
@@ -100,9 +113,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'tracker':16s} {'width':>5s} {'init':>8s} {'ms med':>7s} {'ms p95':>7s} "
           f"{'err med':>8s} {'err p95':>8s} {'alpha max':>9s} {'lost':>4s}")
     for w in a.widths:
-        tv, frames = sequence(w, a.frames)
+        seqs = {"default": sequence(w, a.frames)}
+        if "aruco" in a.trackers:
+            seqs["marker"] = sequence(w, a.frames, texture=MARKER)
         for name in a.trackers:
+            tv, frames = seqs["marker" if name == "aruco" else "default"]
             for init in ("previous", "identity"):
+                if name == "aruco" and init == "identity":
+                    continue
                 r = run(TRACKERS[name], tv, frames, cold=init == "identity")
                 r.update(tracker=name, width=w, init=init)
                 rows.append(r)
@@ -119,6 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         tr = t.update(f)
         raw.append(tr.alpha_raw if tr.ok else math.nan)
         rect.append(tr.alpha_rectified if tr.ok and tr.alpha_rectified else math.nan)
+        assert f.truth is not None
         truth_raw.append(f.truth.alpha_raw)
     rot_err = float(np.nanmax(np.abs(np.array(rect) - 1.0)))
     print(f"rotation in place up to 60 deg (320x240, template/ic): rectified alpha max error "

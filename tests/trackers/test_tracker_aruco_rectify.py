@@ -35,21 +35,51 @@ def test_exact_homography_gives_true_alpha(yaw, pitch, pos):
     assert r.alpha_raw == pytest.approx(gt.alpha_raw, rel=1e-9)
     assert r.alpha_translation == pytest.approx(gt.alpha, rel=1e-6)  # eq. 27 is exact
     assert r.alpha_rotation == pytest.approx(gt.alpha, rel=0.015)  # eq. 26: perspective
+    assert r.pose is not None
     assert np.allclose(r.pose.matrix(), gt.target_pose_cam, atol=1e-6)
     assert r.pose.n @ np.array([0, 0, 1.0]) > 0.999  # the template's own normal
 
 
-def test_decomposition_continuous_through_a_rotation_sweep():
+@pytest.mark.parametrize("normal", ["head_on", "estimate"])
+def test_decomposition_continuous_through_a_rotation_sweep(normal):
     rig, tv, R_wc = _rig()
-    dec = HomographyDecomposer(tv.intrinsics.K, tv.intrinsics.K, tv.corners, tv.z0)
+    dec = HomographyDecomposer(tv.intrinsics.K, tv.intrinsics.K, tv.corners, tv.z0,
+                               normal=normal)
     normals = []
     for yaw in np.linspace(-60, 60, 25):
         _, gt = rig.render(R_wc, np.array([3.0, 0.1, 0.0]),
                            target_rotation(math.radians(yaw), 0.0), noise=False)
         p = dec.decompose(gt.H)
+        assert p is not None
         normals.append(p.n)
         assert np.allclose(p.R_ct, gt.target_pose_cam[:3, :3], atol=1e-6)
     assert min(float(a @ b) for a, b in pairwise(normals)) > 0.999
+
+
+def test_head_on_prior_picks_the_right_branch_whatever_came_before():
+    """OpenCV returns two valid solutions for a tilted target at another depth; continuity
+    alone keeps whichever branch it was led into, the head-on template's normal does not."""
+    rig, tv, R_wc = _rig()
+    _, gt = rig.render(R_wc, np.array([5.0, 0.2, 0.1]),
+                       target_rotation(math.radians(25), math.radians(35)), noise=False)
+    K = tv.intrinsics.K
+    dec = HomographyDecomposer(K, K, tv.corners, tv.z0, normal="estimate")
+    cands = dec.candidates(gt.H)
+    assert len(cands) >= 2
+    wrong = min(cands, key=lambda c: float(c[2][2]))[2]  # the normal farther from e3
+    assert wrong[2] < 0.99
+    dec.n_prev = wrong.copy()  # as if a noisy warp had tipped it over earlier
+    p_est = dec.decompose(gt.H)
+    assert p_est is not None and not np.allclose(p_est.R_ct, gt.target_pose_cam[:3, :3],
+                                                 atol=1e-3)
+    head = HomographyDecomposer(K, K, tv.corners, tv.z0)  # normal="head_on"
+    head.n_prev = wrong.copy()
+    p = head.decompose(gt.H)
+    assert p is not None and np.allclose(p.matrix(), gt.target_pose_cam, atol=1e-6)
+    r = rectify(head, gt.H)
+    assert r.alpha_translation == pytest.approx(gt.alpha, rel=1e-6)
+    with pytest.raises(ValueError, match="normal"):
+        HomographyDecomposer(K, K, tv.corners, tv.z0, normal="sideways").decompose(gt.H)
 
 
 def test_quad_centre_is_the_projected_centre():
@@ -91,3 +121,26 @@ def test_aruco_needs_a_marker_in_the_template():
     _, tv, _ = _rig()
     with pytest.raises(ValueError, match="no marker"):
         ArucoTracker(ArucoConfig()).initialize(tv)
+
+
+def test_aruco_refinement_under_over_exposure():
+    """A brighter exposure (x1.3) clips the white board: the clipped samples fit no gain/bias
+    model and are left out (with them the refinement was 0.6-1.2 px off)."""
+    from pathlib import Path
+
+    tex = Path(__file__).resolve().parents[2] / "configs" / "textures" / "aruco-4x4_50-id0.png"
+    rig, tv, R_wc = _rig(texture=str(tex), target_size=(1.08, 1.08), noise_std=2.0, seed=1)
+    t = ArucoTracker(ArucoConfig())
+    t.initialize(tv)
+    t.activate()
+    rig.cfg.brightness = 1.3
+    errs = []
+    poses = [(10, -20, (2.4, 0.05, 0.07)), (-15, 30, (2.0, -0.1, 0.06)),
+             (5, 35, (2.8, 0.1, 0.08)), (20, -10, (3.5, 0.0, 0.1))]
+    for k, (yaw, pitch, pos) in enumerate(poses):
+        img, gt = rig.render(R_wc, np.array(pos, float),
+                             target_rotation(math.radians(yaw), math.radians(pitch)))
+        tr = t.update(Frame(img, k, k, rig.intr, gt))
+        assert tr.ok and tr.quality < 1.0, tr.reason  # refined
+        errs.append(float(np.sqrt(np.mean(np.sum((tr.corners - gt.corners) ** 2, 1)))))
+    assert max(errs) < 0.3, errs

@@ -97,3 +97,37 @@ def test_reset_keeps_template(tk):
     t.reset()
     tr = t.update(frames[2])  # no warm start: re-detection finds it
     assert res[0][0].ok and tr.ok
+
+
+def test_acquires_at_another_scale_and_position(tk):
+    """The first frame: the only guess is the template's own pose (3 m), the target is at 5 m
+    and off-centre; the multi-scale search finds it (from identity alone IC converges to a
+    wrong optimum with ZNCC ~0.7, which the old tracker accepted and then lost)."""
+    far = (np.array([5.0, 0.3, -0.2]), 0.1, 0.0)
+    _rig, tv, frames = tk.sequence([far, far], size=0.5)
+    t = TemplateTracker(TemplateConfig())
+    res = _run(t, tv, frames)
+    for tr, gt in res:
+        assert tr.ok, tr.reason
+        assert tk.corner_rms(tr.corners, gt.corners) < 0.3
+        assert tr.quality > 0.9
+    cands = t.search(frames[0].gray())
+    assert cands, "the search found nothing"
+    from dvs_hw.geometry import apply_h
+    assert np.abs(apply_h(cands[0], tv.corners) - frames[0].truth.corners).max() < 3.0
+
+
+def test_adaptive_levels_keep_accuracy(tk):
+    """Starting at the level the last correction calls for changes nothing but the cost (at
+    the loop's frame-to-frame motion: the corrections after a constant-velocity prediction
+    stay below a pixel)."""
+    poses = tk.mixed_poses(240)[:30]
+    _rig, tv, frames = tk.sequence(poses, noise=1.0)
+    out = {}
+    for adaptive in (True, False):
+        res = _run(TemplateTracker(TemplateConfig(adaptive_levels=adaptive)), tv, frames)
+        assert all(tr.ok for tr, _ in res)
+        out[adaptive] = (np.array([tk.corner_rms(tr.corners, gt.corners) for tr, gt in res]),
+                         sum(tr.iterations for tr, _ in res[1:]))
+    assert out[True][0].max() < 0.5 and np.median(out[True][0]) < 1.1 * np.median(out[False][0])
+    assert out[True][1] < 0.5 * out[False][1]  # fewer iterations (measured: 154 vs 519)
