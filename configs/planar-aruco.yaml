@@ -1,9 +1,9 @@
 # configs/planar.yaml with a printed ArUco marker as the target and the aruco tracker
 # (detection, then intensity refinement of the homography; rectified alpha by eq. 27).
 # The texture: DICT_4X4_50 id 0, 16 px cells, a one-cell white margin, edges softened by a
-# Gaussian of 1.5 px (a tenth of a cell): the planar renderer samples the texture without
-# prefiltering, so a hard-edged print would alias to whole pixels at 5 m (28 px target),
-# where a real camera's pixels average it.
+# Gaussian of 1.5 px. The marker is 0.6 m: the renderer averages texels over each pixel (mip
+# levels, edge coverage) as a camera does, and a 0.5 m marker at 5 m (28 px, 3.5 px a cell) is
+# at the edge of what ArUco detection resolves.
 name: planar-aruco
 rig:
   plugin: planar
@@ -12,6 +12,7 @@ rig:
   fov_deg: 60
   z0: 3.0                      # template distance: K = k0 at 3 m
   texture: textures/aruco-4x4_50-id0.png
+  target_size: [0.6, 0.6]
   trajectory:
     type: approach_recede
     z_far: 5.0

@@ -188,6 +188,7 @@ def format_summary(s: dict[str, Any]) -> str:
 
     tr = s["tracking"]
     ce = tr["centroid_error_px"]
+    te = tr["tracker_error_px"]
     rows = [
         f"run {s['name']}: {s['exit']['reason']} (exit {s['exit']['code']})",
         f"  duration {f(s['duration_s'], 2)} s ({s['clock']} clock), ticks {s['ticks']}, "
@@ -202,6 +203,8 @@ def format_summary(s: dict[str, Any]) -> str:
         f"  tracking: {tr['frames']} frames, {tr['lost']} lost; centroid error px "
         f"({tr['reference']}): rms {f(ce['rms'], 2)}  p95 {f(ce['p95'], 2)}  max "
         f"{f(ce['max'], 2)}",
+        f"  tracker error px (vs ground truth): rms {f(te['rms'])}  max {f(te['max'])}"
+        if te["rms"] is not None else "  tracker error: no ground truth",
         f"  alpha: {f(s['alpha']['min'])} .. {f(s['alpha']['max'])}   controller "
         f"{s['controller']['law']} k0={s['controller']['k0']}",
         "  safety events: " + (", ".join(f"{k} {v}" for k, v in s["safety_events"].items())

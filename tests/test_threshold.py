@@ -28,7 +28,7 @@ def test_centroid_and_area_ratio(mode):
     assert k.ok
     assert np.hypot(k.centroid[0] - f.truth.centroid[0],
                     k.centroid[1] - f.truth.centroid[1]) < (1.0 if mode == "hsv" else 2.5)
-    assert k.alpha_raw == pytest.approx(f.truth.alpha_raw, rel=0.04)
+    assert k.alpha_raw == pytest.approx(f.truth.alpha_raw, rel=0.04 if mode == "hsv" else 0.08)
     assert k.alpha_rectified is None
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from ..context import BuildContext
-from ..geometry import PlanarTarget, plane_homography
+from ..geometry import PlanarTarget, plane_homography, polygon_area
 from ..interfaces import Camera, DeviceError, PanTiltActuator, PluginConfig, Rig
 from ..kinematics import KinematicsConfig, PanTiltKinematics
 from ..trajectory import R_FACING as _R_FACING
@@ -155,6 +155,9 @@ class PlanarRig(Rig):
         self.joints = KinematicJoints(c.joints)
         self.texture = load_texture(c.texture, ctx.resolve)
         self.bg_texture = background_texture(c.seed)
+        self._mips = [self.texture]
+        while min(self._mips[-1].shape[:2]) >= 8:
+            self._mips.append(cv2.pyrDown(self._mips[-1]))
         self._rng = np.random.default_rng(c.seed)
         th, tw = self.texture.shape[:2]
         w, h = c.target_size
@@ -217,12 +220,42 @@ class PlanarRig(Rig):
         R_ct, t_ct = self._target_in_camera(R_wc, p, R_wt)
         truth = self.truth_for(R_ct, t_ct)
         if np.isfinite(truth.corners).all():
-            H_tex = plane_homography(self.K, R_ct, t_ct) @ self.S
-            cv2.warpPerspective(self.texture, H_tex, size, dst=img, flags=cv2.INTER_LINEAR,
-                                borderMode=cv2.BORDER_TRANSPARENT)
+            self._draw_target(img, plane_homography(self.K, R_ct, t_ct), truth.corners)
         if noise:
             img = self._degrade(img)
         return img, truth
+
+    def _draw_target(self, img: Image, H_plane: FloatArray, corners: FloatArray) -> None:
+        """Composite the target into ``img`` like a camera would see it: the texture from the
+        mip level that matches its on-screen size (no aliasing at a distance), blended with
+        the outline's exact pixel coverage (no staircase edge, sub-pixel silhouettes)."""
+        h, w = img.shape[:2]
+        x0 = max(int(np.floor(corners[:, 0].min())) - 1, 0)
+        y0 = max(int(np.floor(corners[:, 1].min())) - 1, 0)
+        x1 = min(int(np.ceil(corners[:, 0].max())) + 2, w)
+        y1 = min(int(np.ceil(corners[:, 1].max())) + 2, h)
+        if x1 <= x0 or y1 <= y0:
+            return
+        bw, bh = x1 - x0, y1 - y0
+        shift = np.array([[1.0, 0, -x0], [0, 1.0, -y0], [0, 0, 1]])
+        # texture pixels per image pixel, from the areas: pick the mip level at or below 1
+        th, tw = self.texture.shape[:2]
+        area = max(polygon_area(corners), 1e-9)
+        level = int(np.clip(np.floor(0.5 * np.log2(tw * th / area)), 0, len(self._mips) - 1))
+        tex = self._mips[level]
+        f = float(2**level)
+        # cv2.pyrDown keeps the even samples: level-L pixel a sits at level-0 pixel a * 2^L
+        up = np.array([[f, 0, 0], [0, f, 0], [0, 0, 1]])
+        warped = cv2.warpPerspective(tex, shift @ H_plane @ self.S @ up, (bw, bh),
+                                     flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        ss = 4  # coverage from the polygon rasterised at 4x, averaged down
+        cov = np.zeros((bh * ss, bw * ss), np.uint8)
+        pts = (corners - [x0, y0]) * ss + (ss - 1) / 2.0  # pixel centres of the fine grid
+        cv2.fillConvexPoly(cov, np.round(pts * 16).astype(np.int32), 255, cv2.LINE_8, 4)
+        a = cv2.resize(cov, (bw, bh), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
+        roi = img[y0:y1, x0:x1]
+        a3 = a[:, :, None] if roi.ndim == 3 else a
+        roi[...] = (roi * (1.0 - a3) + warped * a3 + 0.5).astype(np.uint8)
 
     def _degrade(self, img: Image) -> Image:
         c = self.cfg
