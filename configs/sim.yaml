@@ -48,3 +48,4 @@ record:
   summary: runs/sim.json
   snapshots: 6
   snapshot_dir: runs/sim-snapshots
+  video: runs/sim.mp4          # the camera view with the track drawn

@@ -94,6 +94,7 @@ def run_loop(cfg: RunConfig, duration_s: float | None = None, record_path: str |
         snap = _expand(cfg.record.snapshot_dir, cfg.name, stamp)
         if snap is not None:
             loop.set_snapshot_dir(snap)
+        loop.video_path = _expand(cfg.record.video, cfg.name, stamp)
         outcome = loop.run()
         summary = make_summary(cfg, loop, outcome)
         if rec_path:
@@ -167,6 +168,7 @@ def make_summary(cfg: RunConfig, loop: ServoLoop, outcome: LoopOutcome) -> dict[
                     if getattr(cfg, s) is not None},
         "devices": loop.device_stats,
         "snapshots": loop.snapshots,
+        "video": str(loop.video_path) if loop.video_frames else None,
         "last_command": {"pan": loop.last_command.pan, "tilt": loop.last_command.tilt}
         if loop.last_command else None,
     }

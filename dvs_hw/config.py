@@ -66,8 +66,10 @@ class RecordConfig(BaseModel):
     jpeg_quality: int = Field(80, ge=10, le=100)
     snapshots: int = Field(0, ge=0, description="PNG snapshots spread over the run (0: none)")
     snapshot_dir: str = Field("runs/{name}-{time}-snapshots")
+    video: str | None = Field(None, description="MP4 of the camera view with the track drawn "
+                              "(e.g. runs/{name}.mp4); null: none")
 
-    @field_validator("path", "summary", "snapshot_dir")
+    @field_validator("path", "summary", "snapshot_dir", "video")
     @classmethod
     def _placeholders(cls, v: str | None) -> str | None:
         if v is not None:

@@ -106,6 +106,9 @@ class ServoLoop:
         self._snap_times: list[float] = []
         self._snap_dir: Path | None = None
         self.snapshots: list[str] = []
+        self.video_path: Path | None = None
+        self.video_frames = 0
+        self._video: cv2.VideoWriter | None = None
         self.safety: Safety | None = None
         self.t_start = 0.0
         self.t_end = 0.0
@@ -256,6 +259,8 @@ class ServoLoop:
         except Exception as e:
             self.event("fault.deactivate", f"actuator deactivate failed: {type(e).__name__}: {e}")
         self.device_stats = self._collect_stats()  # after the stop, before the devices close
+        if self._video is not None:
+            self._video.release()
         for comp in (d.actuator, d.tracker, d.camera, d.rig):
             if comp is None:
                 continue
@@ -483,6 +488,8 @@ class ServoLoop:
         if frame is not None and self._snap_times and now_ns * 1e-9 >= self._snap_times[0]:
             self._snap_times.pop(0)
             self._snapshot(frame, track)
+        if frame is not None and self.video_path is not None:
+            self._write_video(frame, track)
         rec = self.rec
         if rec is None:
             return
@@ -518,9 +525,8 @@ class ServoLoop:
     def set_snapshot_dir(self, path: Path) -> None:
         self._snap_dir = path
 
-    def _snapshot(self, frame: Frame, track: Track | None) -> None:
-        if self._snap_dir is None:
-            return
+    def _annotate(self, frame: Frame, track: Track | None) -> Any:
+        """The frame with the image centre, the track's centroid and outline, and the time."""
         img = frame.image.copy() if frame.image.ndim == 3 else cv2.cvtColor(
             frame.image, cv2.COLOR_GRAY2BGR)
         intr = frame.intrinsics
@@ -535,6 +541,30 @@ class ServoLoop:
         t = frame.stamp_ns * 1e-9 - self.t_start
         cv2.putText(img, f"t={t:.1f}s", (5, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
                     (255, 255, 255), 1, cv2.LINE_AA)
+        return img
+
+    def _write_video(self, frame: Frame, track: Track | None) -> None:
+        assert self.video_path is not None
+        if self._video is None:
+            h, w = frame.image.shape[:2]
+            self.video_path.parent.mkdir(parents=True, exist_ok=True)
+            fps = self.cfg.loop.rate_hz if self.clock.simulated else min(self.cfg.loop.rate_hz,
+                                                                            60.0)
+            fourcc = cv2.VideoWriter.fourcc(*"mp4v")
+            self._video = cv2.VideoWriter(str(self.video_path), fourcc,
+                                          fps, (w, h))
+            if not self._video.isOpened():
+                self.event("warning", f"record.video: cannot write {self.video_path}; no video")
+                self.video_path = None
+                return
+        self._video.write(self._annotate(frame, track))
+        self.video_frames += 1
+
+    def _snapshot(self, frame: Frame, track: Track | None) -> None:
+        if self._snap_dir is None:
+            return
+        img = self._annotate(frame, track)
+        t = frame.stamp_ns * 1e-9 - self.t_start
         self._snap_dir.mkdir(parents=True, exist_ok=True)
         path = self._snap_dir / f"snapshot-{len(self.snapshots):02d}-t{t:05.1f}.png"
         cv2.imwrite(str(path), img)

@@ -125,11 +125,19 @@ def test_target_motion_without_control_drifts(base_cfg):
     assert s["tracking"]["centroid_error_px"]["max"] > 45.0
 
 
-def test_snapshots_and_frames(base_cfg, tmp_path):
+def test_snapshots_frames_and_video(base_cfg, tmp_path):
+    import cv2
+
     base_cfg["record"] = {"path": str(tmp_path / "r.mcap"), "summary": None, "snapshots": 3,
-                          "snapshot_dir": str(tmp_path / "snaps"), "frames_every": 10}
+                          "snapshot_dir": str(tmp_path / "snaps"), "frames_every": 10,
+                          "video": str(tmp_path / "{name}.mp4")}
     s = run_loop(parse_config(base_cfg), duration_s=1.0)
     assert len(s["snapshots"]) == 3
+    assert s["video"] == str(tmp_path / "test.mp4")
+    cap = cv2.VideoCapture(s["video"])
+    assert cap.get(cv2.CAP_PROP_FRAME_COUNT) == 30
+    ok, img = cap.read()
+    assert ok and img.shape == (120, 160, 3)
     frames = [m for t, _, m in read_record(tmp_path / "r.mcap") if t == "/frame"]
     assert len(frames) == 3 and frames[0]["format"] == "jpeg"
 
