@@ -117,6 +117,8 @@ class ServoLoop:
         self._last_latency = 0.0
         self._stats_requested = False
         self._stopping = False
+        self._gc_ticks = 0
+        self._next_full_gc = 0.0
         self._reset_done = False
         self.device_stats: dict[str, Any] = {}
         self._last_track: Track | None = None
@@ -284,6 +286,8 @@ class ServoLoop:
             self._start()
             gc.collect()
             gc.freeze()  # start-up objects out of the collector's way: shorter GC pauses
+            if not self.clock.simulated:
+                gc.disable()  # collections run in idle time instead (see _idle)
             self._loop()
         except KeyboardInterrupt:
             self.outcome.reason, self.outcome.exit_code = "SIGINT received", EXIT_SIGINT
@@ -300,6 +304,7 @@ class ServoLoop:
         finally:
             self._stopping = True  # first: a second Ctrl-C must not interrupt the safe stop
             self.t_end = self.clock.now()
+            gc.enable()
             gc.unfreeze()
             self._safe_stop()
             if main:
@@ -317,6 +322,7 @@ class ServoLoop:
         period = self.period
         self.t_start = clock.now()
         self._next_stats = self.t_start + 5.0
+        self._next_full_gc = self.t_start + 300.0
         deadline = self.t_start
         tolerance = 0.05 * period  # a tick ending this late is merely late, not an overrun
         end = self.t_start + self.duration_s if self.duration_s else math.inf
@@ -374,10 +380,22 @@ class ServoLoop:
         self.outcome.reason, self.outcome.exit_code = self._stop, self._stop_code
 
     def _idle(self, deadline: float | None, budget_s: float = 0.0) -> None:
-        """Work that waits for idle time: the record's encoding, the periodic /stats."""
+        """Work that waits for idle time: garbage collection, the record's encoding, the
+        periodic /stats. On the wall clock the automatic collector is off during the loop (a
+        full collection stalled a 200 Hz loop for 17 ms here); the young generations are
+        collected here when the idle time allows, the oldest every 5 minutes."""
+        clock = self.clock
+        if not clock.simulated:
+            left = (deadline - clock.now()) if deadline is not None else budget_s
+            self._gc_ticks += 1
+            now = clock.now()
+            if now >= self._next_full_gc and left > 0.002:
+                self._next_full_gc = now + 300.0
+                gc.collect(2)
+            elif left > 0.001:
+                gc.collect(1 if self._gc_ticks % 16 == 0 else 0)
         if self.rec is None:
             return
-        clock = self.clock
         if clock.simulated:
             until = None
         elif deadline is not None:

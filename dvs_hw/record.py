@@ -7,7 +7,9 @@ Channels: ``/tick``, ``/track``, ``/command/raw`` (before safety), ``/command/sa
 Messages are queued by the loop (an append) and encoded in the loop's idle time before each
 deadline (:meth:`Recorder.pump`), in the loop's own thread: a writer thread would hold the GIL
 when the loop wants to wake up, which shows as period jitter of up to the interpreter's switch
-interval. :meth:`Recorder.close` drains the queue and writes the MCAP summary; the loop calls it
+interval. Only the file writes run on a thread (:class:`_BackgroundFile`): a write can block in
+the kernel (page-cache writeback: 30 ms stalls seen here), and it releases the GIL while it
+does. :meth:`Recorder.close` drains the queue and writes the MCAP summary; the loop calls it
 on every exit path (Ctrl-C, SIGTERM, plugin exception). Chunks are small, so even a killed
 process leaves most of the run readable.
 """
@@ -16,12 +18,13 @@ from __future__ import annotations
 
 import base64
 import json
+import queue
 import threading
 import time
 from collections import deque
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import IO, Any, cast
 
 from mcap.writer import CompressionType, Writer
 
@@ -55,6 +58,43 @@ _FRAME_SCHEMA = {
 }
 
 
+class _BackgroundFile:
+    """Write-only file whose ``write`` calls are carried out by a thread: the caller only
+    queues bytes; the position is tracked here so ``tell`` never waits."""
+
+    def __init__(self, path: Path) -> None:
+        self._f = path.open("wb")
+        self._pos = 0
+        self._q: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="dvs-hw-record-io", daemon=True)
+        self._thread.start()
+
+    def write(self, data: bytes | bytearray | memoryview) -> int:
+        b = bytes(data)
+        self._q.put(b)
+        self._pos += len(b)
+        return len(b)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        """Queued writes reach the file in order; close() waits for all of them."""
+
+    def _run(self) -> None:
+        while (b := self._q.get()) is not None:
+            try:
+                self._f.write(b)
+            except Exception as e:  # disk full, I/O error: reported at close
+                self.error = e
+
+    def close(self) -> None:
+        self._q.put(None)
+        self._thread.join()
+        self._f.close()
+
+
 class Recorder:
     """Writes messages to ``path``; queued by :meth:`write`, encoded by :meth:`pump`.
 
@@ -64,8 +104,9 @@ class Recorder:
     def __init__(self, path: str | Path, t0_ns: int = 0, max_pending: int = 20000) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = self.path.open("wb")
-        self._w = Writer(self._f, chunk_size=64 * 1024, compression=CompressionType.ZSTD)
+        self._f = _BackgroundFile(self.path)
+        self._w = Writer(cast(IO[bytes], self._f), chunk_size=64 * 1024,
+                         compression=CompressionType.ZSTD)
         self._w.start(profile="", library="dvs-hw")
         self._channels: dict[str, int] = {}
         self._q: deque[tuple[str, int, dict[str, Any]]] = deque()
@@ -143,6 +184,8 @@ class Recorder:
             self._w.finish()
         finally:
             self._f.close()
+        if self._f.error is not None:
+            raise OSError(f"record {self.path}: write failed: {self._f.error}") from self._f.error
 
     def __enter__(self) -> Recorder:
         return self
