@@ -8,20 +8,19 @@ acceleration bound and hard joint limits. It is the fast backend for unit and cl
 
 from __future__ import annotations
 
-import math
 import threading
 from typing import Literal
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field
 
 from ..context import BuildContext
 from ..geometry import PlanarTarget, plane_homography, polygon_area
-from ..interfaces import Camera, DeviceError, PanTiltActuator, PluginConfig, Rig
+from ..interfaces import Camera, DeviceError, PanTiltActuator, Rig
 from ..kinematics import KinematicsConfig, PanTiltKinematics
+from ..simrig import JointRange, SimRigConfig
 from ..trajectory import R_FACING as _R_FACING
-from ..trajectory import ApproachRecede, Trajectory
 from ..types import (
     FloatArray,
     Frame,
@@ -36,43 +35,13 @@ from ..types import (
 from .textures import background_texture, load_texture
 
 
-class JointModel(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    pan_min_deg: float = -170.0
-    pan_max_deg: float = 170.0
-    tilt_min_deg: float = -60.0
-    tilt_max_deg: float = 60.0
-    rate_max: float = Field(3.0, gt=0, description="rad/s, each joint")
+class JointModel(JointRange):
     accel_max: float = Field(30.0, gt=0, description="rad/s^2, each joint")
     lag_s: float = Field(0.02, ge=0, description="first-order velocity lag time constant (s)")
-    initial_deg: tuple[float, float] = (0.0, 0.0)
-
-    @model_validator(mode="after")
-    def _order(self) -> JointModel:
-        if self.pan_min_deg >= self.pan_max_deg or self.tilt_min_deg >= self.tilt_max_deg:
-            raise ValueError("each joint's min must be below its max")
-        p, t = self.initial_deg
-        if not (self.pan_min_deg <= p <= self.pan_max_deg
-                and self.tilt_min_deg <= t <= self.tilt_max_deg):
-            raise ValueError(f"initial_deg {list(self.initial_deg)} lies outside the limits")
-        return self
-
-    def limits(self) -> JointLimits:
-        r = math.radians
-        return JointLimits(r(self.pan_min_deg), r(self.pan_max_deg), r(self.tilt_min_deg),
-                           r(self.tilt_max_deg), self.rate_max, self.rate_max)
 
 
-class PlanarConfig(PluginConfig):
+class PlanarConfig(SimRigConfig):
     plugin: Literal["planar"] = "planar"
-    width: int = Field(320, ge=16, le=4096)
-    height: int = Field(240, ge=16, le=4096)
-    fov_deg: float = Field(60.0, gt=1, lt=170, description="horizontal field of view")
-    texture: str = Field("default", description="'default' (procedural), 'plain:B,G,R', or a "
-                         "PNG/JPEG path (relative to the config file)")
-    target_size: tuple[float, float] = Field((0.5, 0.5), description="width, height (m)")
-    z0: float = Field(3.0, gt=0, description="template distance (m): alpha = z0^2/z^2")
-    trajectory: Trajectory = Field(default_factory=ApproachRecede)
     joints: JointModel = Field(default_factory=JointModel)
     kinematics: KinematicsConfig = Field(default_factory=KinematicsConfig)
     background: Literal["wall", "uniform"] = "wall"
@@ -80,7 +49,6 @@ class PlanarConfig(PluginConfig):
     blur_sigma: float = Field(0.0, ge=0, description="Gaussian blur (px)")
     brightness: float = Field(1.0, gt=0, description="multiplies the rendered image")
     seed: int = 0
-    physics_dt: float = Field(0.001, gt=0, le=0.05, description="joint integration step (s)")
     frame_rate_hz: float | None = Field(
         None, gt=0, description="on the wall clock, frames arrive at this rate and read() waits "
         "for the next one (like a real camera); None: a frame on every read")

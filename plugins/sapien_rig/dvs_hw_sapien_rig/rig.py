@@ -27,14 +27,15 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field
 
 from dvs_hw.context import BuildContext
 from dvs_hw.geometry import PlanarTarget
-from dvs_hw.interfaces import Camera, PanTiltActuator, PluginConfig, Rig
+from dvs_hw.interfaces import Camera, PanTiltActuator, Rig
 from dvs_hw.kinematics import X_FORWARD_Z_UP
 from dvs_hw.planar.textures import background_texture, load_texture
-from dvs_hw.trajectory import R_FACING, ApproachRecede, Trajectory
+from dvs_hw.simrig import JointRange, SimRigConfig
+from dvs_hw.trajectory import R_FACING
 from dvs_hw.types import (
     FloatArray,
     Frame,
@@ -62,14 +63,7 @@ TILT_INERTIA = (0.001, 0.001, 0.001)
 PAN_EFFECTIVE_INERTIA = PAN_INERTIA[2] + TILT_INERTIA[2]
 
 
-class JointConfig(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    pan_min_deg: float = Field(-170.0, ge=-179.0)
-    pan_max_deg: float = Field(170.0, le=179.0)
-    tilt_min_deg: float = Field(-60.0, ge=-89.0)
-    tilt_max_deg: float = Field(60.0, le=89.0)
-    rate_max: float = Field(3.0, gt=0, description="rad/s, each joint: commands are clipped")
-    initial_deg: tuple[float, float] = (0.0, 0.0)
+class JointConfig(JointRange):
     damping: tuple[float, float] = Field(
         (PAN_EFFECTIVE_INERTIA / 0.02, TILT_INERTIA[1] / 0.02),
         description="velocity-drive damping (N m s/rad), pan and tilt: lag = I/damping with "
@@ -80,40 +74,16 @@ class JointConfig(BaseModel):
     friction: float = Field(0.0, ge=0, description="joint friction (SAPIEN's default 0.05 "
                             "makes velocity drives fall short or stick)")
 
-    @model_validator(mode="after")
-    def _ordered(self) -> JointConfig:
-        if not self.pan_min_deg < self.pan_max_deg or not self.tilt_min_deg < self.tilt_max_deg:
-            raise ValueError("joint limits must satisfy *_min_deg < *_max_deg")
-        p, t = self.initial_deg
-        if not (self.pan_min_deg <= p <= self.pan_max_deg
-                and self.tilt_min_deg <= t <= self.tilt_max_deg):
-            raise ValueError(f"initial_deg {self.initial_deg} lies outside the joint limits")
-        return self
 
-    def limits(self) -> JointLimits:
-        r = math.radians
-        return JointLimits(r(self.pan_min_deg), r(self.pan_max_deg), r(self.tilt_min_deg),
-                           r(self.tilt_max_deg), self.rate_max, self.rate_max)
-
-
-class SapienConfig(PluginConfig):
+class SapienConfig(SimRigConfig):
     plugin: Literal["sapien"] = "sapien"
-    width: int = Field(320, ge=16, le=4096)
-    height: int = Field(240, ge=16, le=4096)
-    fov_deg: float = Field(60.0, gt=1, lt=170, description="horizontal field of view")
     focal_px: float | None = Field(None, gt=0, description="focal length (px); overrides fov")
     near: float = Field(0.05, gt=0, description="near clipping plane (m)")
     far: float = Field(100.0, gt=0, description="far clipping plane (m)")
-    texture: str = Field("default", description="'default' (the project's target), "
-                         "'plain:B,G,R', or a PNG/JPEG path (relative to the config file)")
-    target_size: tuple[float, float] = Field((0.5, 0.5), description="width, height (m)")
     target_material: Literal["emissive", "lit"] = Field(
         "emissive", description="emissive: the target shows its texture whatever the lighting "
         "(the template matches every view); lit: shaded by the scene's lights")
-    z0: float = Field(3.0, gt=0, description="template distance (m): alpha = z0^2/z^2")
-    trajectory: Trajectory = Field(default_factory=ApproachRecede)
     joints: JointConfig = Field(default_factory=JointConfig)
-    physics_dt: float = Field(0.001, gt=0, le=0.05, description="physics step (s)")
     ground: bool = True
     ground_height: float = Field(-1.0, lt=0, description="ground plane z (m), below the rig")
     background: Literal["wall", "none"] = Field("wall", description="a far textured wall at "
