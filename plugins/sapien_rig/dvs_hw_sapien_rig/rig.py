@@ -259,7 +259,8 @@ class SapienRig(Rig):
         assert self._tmp is not None
         path = self._tmp / f"{name}.png"
         cv2.imwrite(str(path), img)
-        return sapien.render.RenderTexture2D(str(path))
+        # clamped edges: repeat would bleed the opposite border into the target's outline
+        return sapien.render.RenderTexture2D(str(path), address_mode="edge")
 
     def _build_scene(self) -> None:
         c = self.cfg
