@@ -200,7 +200,8 @@ def test_reacquire_policy_resets_tracker_after_loss(base_cfg):
     assert len(resets) == 1 and 1.0 <= resets[0] <= 1.2  # lost at ~0.55 s, reset 0.5 s later
     assert s["safety_events"]["target_lost"] == 1
     assert s["tracking"]["lost"] > 30
-    assert s["last_command"] is not None
+    # re-acquired after the reset: tracked again at the new place until the end
+    assert s["tracking"]["frames"] - s["tracking"]["lost"] > 15 + 25
 
 
 def test_camera_stall_reuses_last_track_then_watchdog_stops(base_cfg):
