@@ -349,6 +349,8 @@ class ServoLoop:
                 clock.sleep_until(deadline)
                 if self._stop is not None:
                     break
+            elif last_tick is not None:  # frame-triggered: rate_hz is the most it may run
+                clock.sleep_until(last_tick + period)
             now = clock.now()
             if now >= end - 1e-9:
                 self.outcome.reason = f"duration {self.duration_s:g} s reached"

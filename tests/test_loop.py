@@ -276,3 +276,10 @@ def test_auto_template_from_first_frame_when_rig_has_no_view(base_cfg):
     s = run_loop(cfg, duration_s=0.5, devices=dev, clock=clock)
     assert s["exit"]["code"] == 0 and s["tracking"]["lost"] == 0
     assert s["alpha"]["max"] == pytest.approx(1.0, rel=0.03)
+
+
+def test_frame_trigger_never_runs_faster_than_rate_hz(base_cfg):
+    """A camera whose read() returns at once (no frame rate): rate_hz caps the loop."""
+    base_cfg["loop"].update(clock="wall", trigger="frame", rate_hz=100)
+    s = run_loop(parse_config(base_cfg), duration_s=1.0)
+    assert 80 <= s["ticks"] <= 101
