@@ -109,6 +109,8 @@ class ServoLoop:
         self.video_path: Path | None = None
         self.video_frames = 0
         self._video: cv2.VideoWriter | None = None
+        # frames waiting for the video encoder; bounded: under load the video drops frames
+        self._video_pending: deque[tuple[Frame, Track | None]] = deque(maxlen=8)
         self.safety: Safety | None = None
         self.t_start = 0.0
         self.t_end = 0.0
@@ -261,6 +263,8 @@ class ServoLoop:
         except Exception as e:
             self.event("fault.deactivate", f"actuator deactivate failed: {type(e).__name__}: {e}")
         self.device_stats = self._collect_stats()  # after the stop, before the devices close
+        while self._video_pending and self.video_path is not None:
+            self._write_video(*self._video_pending.popleft())
         if self._video is not None:
             self._video.release()
         for comp in (d.actuator, d.tracker, d.camera, d.rig):
@@ -387,6 +391,9 @@ class ServoLoop:
         full collection stalled a 200 Hz loop for 17 ms here); the young generations are
         collected here when the idle time allows, the oldest every 5 minutes."""
         clock = self.clock
+        while self._video_pending and (clock.simulated or deadline is None
+                                       or deadline - clock.now() > 0.004):
+            self._write_video(*self._video_pending.popleft())
         if not clock.simulated:
             left = (deadline - clock.now()) if deadline is not None else budget_s
             self._gc_ticks += 1
@@ -509,7 +516,7 @@ class ServoLoop:
             self._snap_times.pop(0)
             self._snapshot(frame, track)
         if frame is not None and self.video_path is not None:
-            self._write_video(frame, track)
+            self._video_pending.append((frame, track))  # encoded in idle time
         rec = self.rec
         if rec is None:
             return
