@@ -34,7 +34,7 @@ from ..interfaces import PluginConfig, Tracker
 from ..types import FloatArray, Frame, Intrinsics, TemplateView, Track
 from .rectify import HomographyDecomposer, polygon_stats, rectify
 from .template import Aligner, _convex, levels_for, pyramid
-from .threshold import hsv_mask, largest_blob
+from .threshold import hsv_mask, largest_blob, learn_hsv_range
 
 
 class SegmentationConfig(PluginConfig):
@@ -164,15 +164,8 @@ class SegmentationTracker(Tracker):
         region = template.region_mask()
         self._otsu: float | None = None
         if c.mode == "hsv":
-            hsv = cv2.cvtColor(template.image, cv2.COLOR_BGR2HSV)
-            inside = hsv[region > 0]
-            if len(inside) == 0:
-                raise ValueError("segmentation tracker: the template region is empty")
-            ang = inside[:, 0].astype(np.float64) * (2 * np.pi / 180)
-            h = (np.degrees(np.arctan2(np.sin(ang).mean(), np.cos(ang).mean())) / 2) % 180
-            lo, hi = (h - c.hue_margin) % 180, (h + c.hue_margin) % 180
-            self._low = np.array([lo, c.min_saturation, c.min_value], np.uint8)
-            self._high = np.array([hi, 255, 255], np.uint8)
+            self._low, self._high = learn_hsv_range(
+                template, c.hue_margin, c.min_saturation, c.min_value, "segmentation tracker")
         else:
             g = template.image if template.image.ndim == 2 else cv2.cvtColor(
                 template.image, cv2.COLOR_BGR2GRAY)

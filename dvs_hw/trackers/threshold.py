@@ -58,6 +58,20 @@ def hsv_mask(bgr: Image, low: Image, high: Image
     return cv2.bitwise_or(a, b)
 
 
+def learn_hsv_range(template: TemplateView, margin: int, min_saturation: int,
+                    min_value: int, who: str) -> tuple[Image, Image]:
+    """HSV bounds around the template region's circular mean hue (OpenCV hue is 0-180)."""
+    hsv = cv2.cvtColor(template.image, cv2.COLOR_BGR2HSV)
+    inside = hsv[template.region_mask() > 0]
+    if len(inside) == 0:
+        raise ValueError(f"{who}: the template region is empty")
+    ang = inside[:, 0].astype(np.float64) * (2 * np.pi / 180)
+    h = (np.degrees(np.arctan2(np.sin(ang).mean(), np.cos(ang).mean())) / 2) % 180
+    lo, hi = (h - margin) % 180, (h + margin) % 180
+    return (np.array([lo, min_saturation, min_value], np.uint8),
+            np.array([hi, 255, 255], np.uint8))
+
+
 def largest_blob(mask: Image, offset: tuple[int, int] = (0, 0)) -> tuple[Image | None, float]:
     """Outer contour of the largest connected region and its enclosed area (px^2); contour
     points are shifted by ``offset`` (a window's origin in the full image)."""
@@ -120,16 +134,8 @@ class ThresholdTracker(Tracker):
                 self._low = np.array(c.hsv_low, np.uint8)
                 self._high = np.array(c.hsv_high, np.uint8)
             else:
-                hsv = cv2.cvtColor(template.image, cv2.COLOR_BGR2HSV)
-                inside = hsv[region > 0]
-                if len(inside) == 0:
-                    raise ValueError("threshold tracker: the template region is empty")
-                # circular median of hue (OpenCV hue is 0-180)
-                ang = inside[:, 0].astype(np.float64) * (2 * np.pi / 180)
-                h = (np.degrees(np.arctan2(np.sin(ang).mean(), np.cos(ang).mean())) / 2) % 180
-                lo, hi = (h - c.hue_margin) % 180, (h + c.hue_margin) % 180
-                self._low = np.array([lo, c.min_saturation, c.min_value], np.uint8)
-                self._high = np.array([hi, 255, 255], np.uint8)
+                self._low, self._high = learn_hsv_range(
+                    template, c.hue_margin, c.min_saturation, c.min_value, "threshold tracker")
         mask, _ = self._segment(template.image, None)
         # only what lies in the target's region counts: other objects of the same colour
         # in the template view must not set the reference area
