@@ -438,10 +438,16 @@ class SerialPtuBase(PanTiltActuator):
                 return
 
     def _on_fault(self, e: DeviceError) -> None:
-        self.counters["faults"] += 1
+        """Refuse further commands at once, halt, then count the fault as handled.
+
+        The counter moves last so that whoever sees ``faults`` go up also sees the halt
+        attempted (``history``, ``ptu_halt``/``ptu_halt_failed``): the fault is handled then.
+        """
         self._fault = e
-        self.emit("ptu_fault", str(e), counters=dict(self.counters))
+        self.emit("ptu_fault", str(e), counters={**self.counters,
+                                                  "faults": self.counters["faults"] + 1})
         self._safe_halt("fault")
+        self.counters["faults"] += 1
 
     def _raise_fault(self) -> None:
         if self._fault is not None:

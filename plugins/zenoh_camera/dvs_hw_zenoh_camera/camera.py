@@ -11,7 +11,8 @@ skipped, never raised to the loop).
 Presence: the publisher holds a liveliness token on the key; its DELETE (the publisher exited,
 or its link lease ran out when it hung) emits ``camera.publisher_lost``, a new token
 ``camera.publisher_back``. Independently, no frame for ``lost_after_s`` emits
-``camera.stream_lost`` and the next one ``camera.stream_resumed``. A restarted publisher has a new
+``camera.stream_lost`` (a frame still unread then is older than ``lost_after_s`` and is
+counted ``stale``, never handed out) and the next one ``camera.stream_resumed``. A restarted publisher has a new
 ``source_id``: its sequence numbers start over without counting as a gap
 (``camera.source_changed``). While nothing arrives, :meth:`read` raises ``TimeoutError`` and the
 loop's watchdog holds the actuator.
@@ -370,6 +371,11 @@ class ZenohCamera(Camera):
                 if self._streaming and time.monotonic() - self._last_rx > self.cfg.lost_after_s:
                     self._streaming = False
                     self.counts["stream_lost"] += 1
+                    if self._item is not None and not self._item_read:
+                        # older than lost_after_s: not a live frame any more, never handed out
+                        self._item_read = True
+                        self._last_read = (self._item.header.source_id, self._item.header.seq)
+                        self.counts["stale"] += 1
                     self._event("camera.stream_lost", f"zenoh camera: no frame on "
                                 f"{self.cfg.key!r} for {self.cfg.lost_after_s:g} s "
                                 f"({self._presence()})", lost_after_s=self.cfg.lost_after_s)
