@@ -12,6 +12,10 @@ them through the ``zenoh`` camera plugin, like the loop does:
   the decoded frame minus the frame's capture stamp (encode + transport + decode), without
   the first frames (set-up).
 
+For scale, ``sock`` is the same raw frame over a plain loopback TCP socket between two
+processes (one ``sendall``, ``recv_into`` a buffer, at 30 Hz): what Zenoh's TCP link adds on top of
+it is its fragmentation of a frame into 64 KiB batches and their reassembly.
+
 Prints a table and one JSON line ``{"bench": "zenoh", ...}``. Targets (DESIGN.md section 8):
 640x480 raw >= 300 frames/s; latency median < 2 ms raw, < 4 ms JPEG at 30 Hz.
 Usage: ``.venv/bin/python tools/bench_zenoh.py [--seconds 2] [--quick]``.
@@ -130,6 +134,59 @@ def measure(w: int, h: int, encoding: str, shm: bool, rate: float, seconds: floa
             "dropped": stats["dropped"], "superseded": stats["superseded"]}
 
 
+def tcp_floor(w: int, h: int, frames: int = 60, rate: float = 30.0) -> dict[str, float]:
+    """Latency of one raw frame over a plain loopback TCP socket, sender in a child process."""
+    import multiprocessing as mp
+    import struct
+
+    n = w * h * 3
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    port = int(srv.getsockname()[1])
+    sender = mp.get_context("spawn").Process(target=_tcp_sender, args=(port, n, frames, rate))
+    sender.start()
+    lat: list[float] = []
+    try:
+        srv.settimeout(30.0)
+        conn, _ = srv.accept()
+        conn.settimeout(5.0)
+        buf = bytearray(n + 8)
+        view = memoryview(buf)
+        for _ in range(frames):
+            got = 0
+            while got < len(buf):
+                k = conn.recv_into(view[got:])
+                if k == 0:
+                    break
+                got += k
+            if got < len(buf):
+                break
+            lat.append((time.time_ns() - struct.unpack("<q", buf[:8])[0]) * 1e-6)
+        conn.close()
+    finally:
+        srv.close()
+        sender.join(timeout=10)
+        if sender.is_alive():
+            sender.kill()
+    a = np.asarray(lat[WARMUP:] or [np.nan])
+    return {"p50_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
+            "received": len(lat)}
+
+
+def _tcp_sender(port: int, n: int, frames: int, rate: float) -> None:
+    import struct
+
+    img = np.random.default_rng(0).integers(0, 256, n, np.uint8).tobytes()
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as c:
+        c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        deadline = time.monotonic()
+        for _ in range(frames):
+            c.sendall(struct.pack("<q", time.time_ns()) + img)
+            deadline += 1.0 / rate
+            time.sleep(max(0.0, deadline - time.monotonic()))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=2.0, help="per measurement")
@@ -164,6 +221,13 @@ def main() -> int:
                 print(f"{row['size']:>8} {enc:>5} {row['link']:>4} | {row['fps']:>8.1f} "
                       f"{row['send_fps']:>8.1f} | {row['latency_p50_ms']:>7.3f} "
                       f"{row['latency_p99_ms']:>7.3f}", flush=True)
+        floor = tcp_floor(w, h)
+        row = {"size": f"{w}x{h}", "encoding": "bgr8", "link": "socket",
+               "latency_p50_ms": round(floor["p50_ms"], 3),
+               "latency_p99_ms": round(floor["p99_ms"], 3), "latency_frames": floor["received"]}
+        rows.append(row)
+        print(f"{row['size']:>8}  bgr8 sock | {'-':>8} {'-':>8} | {row['latency_p50_ms']:>7.3f} "
+              f"{row['latency_p99_ms']:>7.3f}   (plain TCP socket, no Zenoh)", flush=True)
     print(json.dumps({"bench": "zenoh", "seconds": args.seconds, "results": rows}))
     return 0
 
