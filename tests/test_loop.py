@@ -8,7 +8,6 @@ import math
 import time
 
 import numpy as np
-
 import pytest
 
 from dvs_hw.app import build_devices, run_loop

@@ -45,6 +45,19 @@ def test_alpha_truth_is_depth_ratio():
     assert f.truth.alpha_raw == pytest.approx(4.0, rel=1e-6)  # fronto-parallel, on axis
 
 
+def test_focal_px_overrides_fov_and_sets_the_target_size_in_pixels():
+    r = rig(width=320, height=240, focal_px=400.0, z0=2.0,
+            trajectory=Static(position=(2.0, 0.0, 0.0)), target_size=(0.5, 0.5))
+    f = r.camera().read()
+    assert (f.intrinsics.fx, f.intrinsics.fy) == (400.0, 400.0)
+    assert (f.intrinsics.cx, f.intrinsics.cy) == (159.5, 119.5)
+    side = 400.0 * 0.5 / 2.0  # f * size / depth
+    from dvs_hw.geometry import polygon_area
+
+    assert polygon_area(f.truth.corners) == pytest.approx(side * side, rel=1e-6)
+    assert f.seq == 1 and r.camera().read().seq == 2
+
+
 def test_positive_pan_moves_image_right_positive_tilt_moves_it_up():
     r = rig(trajectory=Static(position=(3.0, 0.0, 0.0)), joints={"lag_s": 0.0})
     r.actuator().command(JointRates(0.2, 0.0))

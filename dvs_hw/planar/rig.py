@@ -16,18 +16,16 @@ import numpy as np
 from pydantic import Field
 
 from ..context import BuildContext
-from ..geometry import PlanarTarget, plane_homography, polygon_area
-from ..interfaces import Camera, DeviceError, PanTiltActuator, Rig
+from ..geometry import plane_homography, polygon_area
+from ..interfaces import DeviceError
 from ..kinematics import KinematicsConfig, PanTiltKinematics
-from ..simrig import JointRange, SimRigConfig
+from ..simrig import JointRange, SimActuator, SimCamera, SimRig, SimRigConfig
 from ..trajectory import R_FACING as _R_FACING
 from ..types import (
     FloatArray,
     Frame,
     GroundTruth,
     Image,
-    Intrinsics,
-    JointLimits,
     JointRates,
     JointState,
     TemplateView,
@@ -96,20 +94,16 @@ class KinematicJoints:
                               float(self.qd[1]), self.stamp_ns)
 
 
-class PlanarRig(Rig):
+class PlanarRig(SimRig):
     """The planar world: one camera, one pan-tilt, one target on a trajectory."""
 
     Config = PlanarConfig
-    simulated = True
+    joints: KinematicJoints
 
     def __init__(self, config: PlanarConfig | None = None,
                  context: BuildContext | None = None) -> None:
         super().__init__(config or PlanarConfig(), context or BuildContext())
         self.cfg: PlanarConfig = self.config  # type: ignore[assignment]
-        self._t0: float | None = None
-        self.t = 0.0
-        self._stamp_ns = 0
-        self._seq = 0
         self._camera = PlanarCamera(self)
         self._actuator = PlanarActuator(self)
 
@@ -117,8 +111,7 @@ class PlanarRig(Rig):
     def on_configure(self) -> None:
         c = self.cfg
         ctx: BuildContext = self.context
-        self.intr = Intrinsics.from_fov(c.width, c.height, c.fov_deg)
-        self.K = self.intr.K
+        self._setup_target()
         self.kin = PanTiltKinematics(c.kinematics)
         self.joints = KinematicJoints(c.joints)
         self.texture = load_texture(c.texture, ctx.resolve)
@@ -132,31 +125,13 @@ class PlanarRig(Rig):
         # texture pixel (a, b) -> plane metric (X, Y); pixel edges at -0.5 and W-0.5
         self.S = np.array([[w / tw, 0, -w / 2 + 0.5 * w / tw], [0, h / th, -h / 2 + 0.5 * h / th],
                            [0, 0, 1]])
-        self.target_model = PlanarTarget(self.intr, c.target_size, c.z0)
-        self.plane_corners = self.target_model.plane_corners
-        self.template_corners = self.target_model.template_corners
-
-    def camera(self) -> Camera:
-        return self._camera
-
-    def actuator(self) -> PanTiltActuator:
-        return self._actuator
 
     # world ----------------------------------------------------------------------------
-    def advance_to(self, t: float) -> None:
-        if self._t0 is None:
-            self._t0 = t
-        target = t - self._t0
-        dt_max = self.cfg.physics_dt
-        while self.t < target - 1e-12:
-            dt = min(dt_max, target - self.t)
-            self.joints.step(dt)
-            self.t += dt
-        self.joints.stamp_ns = round(t * 1e9)
-        self._stamp_ns = round(t * 1e9)
+    def _step(self, dt: float) -> None:
+        self.joints.step(dt)
 
-    def target_pose_world(self, t: float | None = None) -> tuple[FloatArray, FloatArray]:
-        return self.cfg.trajectory.pose(self.t if t is None else t)
+    def _stepped(self) -> None:
+        self.joints.stamp_ns = self._stamp_ns
 
     def camera_pose(self) -> FloatArray:
         st = self.joints.state()
@@ -165,10 +140,6 @@ class PlanarRig(Rig):
     def _target_in_camera(self, R_wc: FloatArray, p: FloatArray, R_wt: FloatArray
                           ) -> tuple[FloatArray, FloatArray]:
         return R_wc.T @ R_wt, R_wc.T @ p
-
-    def truth_for(self, R_ct: FloatArray, t_ct: FloatArray) -> GroundTruth:
-        """Ground truth for a target pose in the camera frame."""
-        return self.target_model.truth(R_ct, t_ct)
 
     def render(self, R_wc: FloatArray, p: FloatArray, R_wt: FloatArray, noise: bool = True
                ) -> tuple[Image, GroundTruth]:
@@ -238,9 +209,7 @@ class PlanarRig(Rig):
 
     def capture(self) -> Frame:
         p, R_wt = self.target_pose_world()
-        img, truth = self.render(self.camera_pose(), p, R_wt)
-        self._seq += 1
-        return Frame(img, self._stamp_ns, self._seq, self.intr, truth)
+        return self._frame(*self.render(self.camera_pose(), p, R_wt))
 
     def template_view(self) -> TemplateView:
         """The target head-on at ``z0`` on the optical axis of the camera at rest."""
@@ -252,20 +221,14 @@ class PlanarRig(Rig):
         return TemplateView(img, self.template_corners.copy(), self.intr, c.z0)
 
 
-class PlanarCamera(Camera):
-    """The rig's camera: renders the world at the rig's current time on each read."""
+class PlanarCamera(SimCamera):
+    """The rig's camera; with ``frame_rate_hz`` on the wall clock a read waits for the next
+    frame time, like a real camera's."""
 
-    def __init__(self, rig: PlanarRig) -> None:
-        super().__init__(rig.config, rig.context)
-        self.rig = rig
-
-    @property
-    def intrinsics(self) -> Intrinsics:
-        return self.rig.intr
+    rig: PlanarRig
 
     def on_configure(self) -> None:
-        if self.rig.lifecycle.value == "unconfigured":
-            self.rig.configure()
+        super().on_configure()
         self._next_frame: float | None = None
 
     def on_read(self, timeout: float) -> Frame:
@@ -284,32 +247,20 @@ class PlanarCamera(Camera):
         return self.rig.capture()
 
 
-class PlanarActuator(PanTiltActuator):
-    """The rig's pan-tilt: commands go to the kinematic joints, state comes from them."""
+class PlanarActuator(SimActuator):
+    """The rig's pan-tilt, with fault injection for tests and a log of what it was sent."""
 
     def __init__(self, rig: PlanarRig) -> None:
-        super().__init__(rig.config, rig.context)
-        self.rig = rig
+        super().__init__(rig)
         self.fail_after: int | None = None  # fault injection for tests: raise on the Nth command
         self.commands: list[JointRates] = []
-
-    @property
-    def limits(self) -> JointLimits:
-        return self.rig.joints.limits
-
-    def on_configure(self) -> None:
-        if self.rig.lifecycle.value == "unconfigured":
-            self.rig.configure()
 
     def on_command(self, rates: JointRates) -> None:
         if self.fail_after is not None and len(self.commands) >= self.fail_after:
             raise DeviceError("planar actuator: injected fault")
         self.commands.append(rates)
-        self.rig.joints.command(rates)
+        super().on_command(rates)
 
     def on_deactivate(self) -> None:
         self.commands.append(JointRates.zero())
-        self.rig.joints.command(JointRates.zero())
-
-    def on_state(self) -> JointState:
-        return self.rig.joints.state()
+        super().on_deactivate()

@@ -22,12 +22,11 @@ from typing import Any, Literal
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from dvs_hw.context import BuildContext
 from dvs_hw.interfaces import Camera, DeviceError, PluginConfig
-from dvs_hw.types import Frame, Intrinsics
+from dvs_hw.types import Frame, Image, Intrinsics
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 _BACKENDS = {"any": cv2.CAP_ANY, "v4l2": cv2.CAP_V4L2, "ffmpeg": cv2.CAP_FFMPEG,
@@ -98,7 +97,7 @@ class _Source:
     nominal_fps = 30.0
     live = False
 
-    def next(self) -> NDArray[np.uint8] | None:
+    def next(self) -> Image | None:
         raise NotImplementedError
 
     def rewind(self) -> None:
@@ -131,11 +130,11 @@ class _CaptureSource(_Source):
     def grab(self) -> bool:
         return bool(self.cap.grab())
 
-    def retrieve(self) -> NDArray[np.uint8] | None:
+    def retrieve(self) -> Image | None:
         ok, img = self.cap.retrieve()
         return img if ok else None
 
-    def next(self) -> NDArray[np.uint8] | None:
+    def next(self) -> Image | None:
         return self.retrieve() if self.grab() else None
 
     def rewind(self) -> None:
@@ -154,7 +153,7 @@ class _FolderSource(_Source):
         self.description = f"images {folder} ({len(self.files)} files)"
         self.i = 0
 
-    def next(self) -> NDArray[np.uint8] | None:
+    def next(self) -> Image | None:
         if self.i >= len(self.files):
             return None
         path = self.files[self.i]
@@ -192,7 +191,7 @@ class OpenCVCamera(Camera):
         self._failures = 0
         self._rewinds = 0
         self._mode: dict[str, Any] = {}
-        self._pending_first: NDArray[np.uint8] | None = None
+        self._pending_first: Image | None = None
 
     # -- lifecycle ------------------------------------------------------------------------
     @property
@@ -269,7 +268,7 @@ class OpenCVCamera(Camera):
                               "--list-formats-ext`, or set strict_mode: false)")
         self.context.emit("camera.mode_fallback", msg, {"problems": problems})
 
-    def _prepare(self, img: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    def _prepare(self, img: Image) -> Image:
         if img.dtype != np.uint8:
             img = cv2.convertScaleAbs(img, alpha=255.0 / max(1.0, float(img.max())))
         if self.cfg.color == "mono":
@@ -307,7 +306,7 @@ class OpenCVCamera(Camera):
             self._src = None
             raise
 
-    def _next_image(self) -> NDArray[np.uint8] | None:
+    def _next_image(self) -> Image | None:
         """The next raw image; None at the end of a replay (after rewinding if ``loop``)."""
         assert self._src is not None
         img = self._src.next()
@@ -320,6 +319,7 @@ class OpenCVCamera(Camera):
     def _capture(self) -> Frame | None:
         """One frame stamped at capture on the loop's clock; None at the end."""
         assert self._src is not None
+        img: Image | None
         if self._pending_first is not None:
             img, self._pending_first = self._pending_first, None
             stamp = self.context.clock.now_ns()

@@ -30,18 +30,14 @@ from numpy.typing import NDArray
 from pydantic import Field
 
 from dvs_hw.context import BuildContext
-from dvs_hw.geometry import PlanarTarget
-from dvs_hw.interfaces import Camera, PanTiltActuator, Rig
 from dvs_hw.kinematics import X_FORWARD_Z_UP
 from dvs_hw.planar.textures import background_texture, load_texture
-from dvs_hw.simrig import JointRange, SimRigConfig
+from dvs_hw.simrig import JointRange, SimActuator, SimCamera, SimRig, SimRigConfig
 from dvs_hw.trajectory import R_FACING
 from dvs_hw.types import (
     FloatArray,
     Frame,
     GroundTruth,
-    Intrinsics,
-    JointLimits,
     JointRates,
     JointState,
     TemplateView,
@@ -77,7 +73,6 @@ class JointConfig(JointRange):
 
 class SapienConfig(SimRigConfig):
     plugin: Literal["sapien"] = "sapien"
-    focal_px: float | None = Field(None, gt=0, description="focal length (px); overrides fov")
     near: float = Field(0.05, gt=0, description="near clipping plane (m)")
     far: float = Field(100.0, gt=0, description="far clipping plane (m)")
     target_material: Literal["emissive", "lit"] = Field(
@@ -155,7 +150,7 @@ def _quad(width: float, height: float, material: sapien.render.RenderMaterial,
     its texture transposed."""
     w, h = width / 2, height / 2
     v = np.array([[-w, -h, 0], [w, -h, 0], [w, h, 0], [-w, h, 0]], np.float32)
-    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32) * np.float32(repeat)
+    uv = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], np.float32) * np.asarray(repeat, np.float32)
     n = np.tile(np.array([[0, 0, -1]], np.float32), (4, 1))
     tri = np.array([[0, 2, 1], [0, 3, 2]], np.uint32)  # counter-clockwise seen from -z
     return sapien.render.RenderShapeTriangleMesh(v, tri, n, uv, material)
@@ -190,41 +185,29 @@ def _set_render_globals() -> None:
         _GLOBALS_SET = True
 
 
-class SapienRig(Rig):
+class SapienRig(SimRig):
     """One SAPIEN scene: the camera and the actuator this rig hands out share it."""
 
     Config = SapienConfig
-    simulated = True
+    joints: SapienJoints
 
     def __init__(self, config: SapienConfig | None = None,
                  context: BuildContext | None = None) -> None:
         super().__init__(config or SapienConfig(), context or BuildContext())
         self.cfg: SapienConfig = self.config  # type: ignore[assignment]
-        self._t0: float | None = None
-        self.t = 0.0
-        self._stamp_ns = 0
-        self._seq = 0
         self._tmp: Path | None = None
         self.render_ms = 0.0
         self.physics_steps = 0
         self.joints = SapienJoints(self.cfg.joints)
         self._camera = SapienCamera(self)
-        self._actuator = SapienActuator(self)
+        self._actuator = SimActuator(self)
 
     # lifecycle ------------------------------------------------------------------------
     def on_configure(self) -> None:
         c = self.cfg
         ctx: BuildContext = self.context
-        if c.focal_px is not None:
-            self.intr = Intrinsics(c.width, c.height, c.focal_px, c.focal_px,
-                                   (c.width - 1) / 2.0, (c.height - 1) / 2.0)
-        else:
-            self.intr = Intrinsics.from_fov(c.width, c.height, c.fov_deg)
-        self.K = self.intr.K
+        self._setup_target()
         self.texture = load_texture(c.texture, ctx.resolve)
-        self.target_model = PlanarTarget(self.intr, c.target_size, c.z0)
-        self.plane_corners = self.target_model.plane_corners
-        self.template_corners = self.target_model.template_corners
         self._tmp = Path(tempfile.mkdtemp(prefix="dvs-sapien-"))
         try:
             self._build_scene()
@@ -244,12 +227,6 @@ class SapienRig(Rig):
         if self._tmp is not None:
             shutil.rmtree(self._tmp, ignore_errors=True)
             self._tmp = None
-
-    def camera(self) -> Camera:
-        return self._camera
-
-    def actuator(self) -> PanTiltActuator:
-        return self._actuator
 
     def stats(self) -> dict[str, Any]:
         return {"physics_steps": self.physics_steps, "render_ms_last": round(self.render_ms, 3)}
@@ -419,35 +396,26 @@ class SapienRig(Rig):
         scene.add_entity(self.target)
 
     # world ----------------------------------------------------------------------------
-    def advance_to(self, t: float) -> None:
-        """Step the physics (``physics_dt``, a shorter last step to land on ``t``) up to the
-        time ``t`` on the loop's clock; the first call fixes the clock's origin."""
-        if not hasattr(self, "scene"):
-            self.configure()
-        if self._t0 is None:
-            self._t0 = t
-        target = t - self._t0
-        dt_max = self.cfg.physics_dt
-        traj = self.cfg.trajectory
-        while self.t < target - 1e-9:
-            dt = min(dt_max, target - self.t)
-            cmd, q = self.joints._take()
-            if q is not None:
-                self.articulation.set_qpos(q.astype(np.float32))
-                self.articulation.set_qvel(np.zeros(2, np.float32))
-            if cmd is not None:
-                for j, v in zip(self._joints, cmd, strict=True):
-                    j.set_drive_velocity_target(float(v))
-            p, R = traj.pose(self.t + dt)
-            self._target_body.set_kinematic_target(_pose(R, p))
-            if dt != self.scene.timestep:
-                self.scene.set_timestep(dt)
-            self.scene.step()
-            self.t += dt
-            self.physics_steps += 1
-        if self.scene.timestep != dt_max:
-            self.scene.set_timestep(dt_max)
-        self._stamp_ns = round(t * 1e9)
+    def _step(self, dt: float) -> None:
+        """One PhysX step: pending commands to the drives, the target to its pose at the
+        step's end (a kinematic target, so contacts see it move)."""
+        cmd, q = self.joints._take()
+        if q is not None:
+            self.articulation.set_qpos(q.astype(np.float32))
+            self.articulation.set_qvel(np.zeros(2, np.float32))
+        if cmd is not None:
+            for j, v in zip(self._joints, cmd, strict=True):
+                j.set_drive_velocity_target(float(v))
+        p, R = self.cfg.trajectory.pose(self.t + dt)
+        self._target_body.set_kinematic_target(_pose(R, p))
+        if dt != self.scene.timestep:
+            self.scene.set_timestep(dt)
+        self.scene.step()
+        self.physics_steps += 1
+
+    def _stepped(self) -> None:
+        if self.scene.timestep != self.cfg.physics_dt:
+            self.scene.set_timestep(self.cfg.physics_dt)
         self._read_state()
 
     def _read_state(self) -> None:
@@ -460,13 +428,6 @@ class SapienRig(Rig):
         """(R_world_cam, p_world_cam) of the OpenCV camera frame, from the simulated link."""
         T = self.cam.get_global_pose().to_transformation_matrix().astype(np.float64)
         return T[:3, :3] @ CV_IN_SAPIEN, T[:3, 3]
-
-    def target_pose_world(self, t: float | None = None) -> tuple[FloatArray, FloatArray]:
-        return self.cfg.trajectory.pose(self.t if t is None else t)
-
-    def truth_for(self, R_ct: FloatArray, t_ct: FloatArray) -> GroundTruth:
-        """Ground truth for a target pose in the camera frame."""
-        return self.target_model.truth(R_ct, t_ct)
 
     def truth(self) -> GroundTruth:
         R_wc, p_wc = self.camera_pose()
@@ -486,9 +447,7 @@ class SapienRig(Rig):
         """Render the camera's view at the rig's current time, with its ground truth."""
         if not hasattr(self, "scene"):
             self.configure()
-        img = self._picture(self.cam)
-        self._seq += 1
-        return Frame(img, self._stamp_ns, self._seq, self.intr, self.truth())
+        return self._frame(self._picture(self.cam), self.truth())
 
     def template_view(self) -> TemplateView:
         """The target head-on at ``z0`` on the optical axis of the camera at rest, rendered by
@@ -517,48 +476,10 @@ def _body(*shapes: sapien.render.RenderShape) -> sapien.render.RenderBodyCompone
     return body
 
 
-class SapienCamera(Camera):
-    """The rig's camera: renders the scene at the rig's current time on each read."""
+class SapienCamera(SimCamera):
+    """The rig's camera; its statistics are the renderer's."""
 
-    def __init__(self, rig: SapienRig) -> None:
-        super().__init__(rig.config, rig.context)
-        self.rig = rig
-
-    @property
-    def intrinsics(self) -> Intrinsics:
-        return self.rig.intr
-
-    def on_configure(self) -> None:
-        if self.rig.lifecycle.value == "unconfigured":
-            self.rig.configure()
-
-    def on_read(self, timeout: float) -> Frame:
-        return self.rig.capture()
+    rig: SapienRig
 
     def stats(self) -> dict[str, Any]:
         return self.rig.stats()
-
-
-class SapienActuator(PanTiltActuator):
-    """The rig's pan-tilt: rate commands go to the PhysX velocity drives."""
-
-    def __init__(self, rig: SapienRig) -> None:
-        super().__init__(rig.config, rig.context)
-        self.rig = rig
-
-    @property
-    def limits(self) -> JointLimits:
-        return self.rig.joints.limits
-
-    def on_configure(self) -> None:
-        if self.rig.lifecycle.value == "unconfigured":
-            self.rig.configure()
-
-    def on_command(self, rates: JointRates) -> None:
-        self.rig.joints.command(rates)
-
-    def on_deactivate(self) -> None:
-        self.rig.joints.command(JointRates.zero())
-
-    def on_state(self) -> JointState:
-        return self.rig.joints.state()

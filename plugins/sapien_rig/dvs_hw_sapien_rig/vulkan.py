@@ -43,7 +43,8 @@ def lavapipe_icd() -> str | None:
     """Path of lavapipe's ICD file, if Mesa's Vulkan drivers are installed."""
     files = _icd_files("lvp_icd*.json")
     native = [f for f in files if os.uname().machine in f]
-    return (native or files or [None])[0]
+    found = native or files
+    return found[0] if found else None
 
 
 def choose_icd() -> str | None:

@@ -12,8 +12,8 @@ Presence: the publisher holds a liveliness token on the key; its DELETE (the pub
 or its link lease ran out when it hung) emits ``camera.publisher_lost``, a new token
 ``camera.publisher_back``. Independently, no frame for ``lost_after_s`` emits
 ``camera.stream_lost`` (a frame still unread then is older than ``lost_after_s`` and is
-counted ``stale``, never handed out) and the next one ``camera.stream_resumed``. A restarted publisher has a new
-``source_id``: its sequence numbers start over without counting as a gap
+counted ``stale``, never handed out) and the next one ``camera.stream_resumed``. A restarted
+publisher has a new ``source_id``: its sequence numbers start over without counting as a gap
 (``camera.source_changed``). While nothing arrives, :meth:`read` raises ``TimeoutError`` and the
 loop's watchdog holds the actuator.
 
@@ -33,15 +33,13 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Any, Literal
 
-import numpy as np
 import zenoh
-from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from dvs_hw.context import BuildContext
 from dvs_hw.interfaces import Camera, DeviceError, PluginConfig
 from dvs_hw.stats import RunningStats
-from dvs_hw.types import Frame, Intrinsics
+from dvs_hw.types import Frame, Image, Intrinsics
 
 from . import ros2
 from .publisher import DEFAULT_ENDPOINT, DEFAULT_KEY, FramePublisher, RigBridge
@@ -125,7 +123,7 @@ class _Item:
     header: FrameHeader
     payload: bytes
     rx_ns: int  # arrival on the loop's clock
-    image: NDArray[np.uint8] | None = None  # already decoded (ROS 2 raw images)
+    image: Image | None = None  # already decoded (ROS 2 raw images)
 
 
 class ZenohCamera(Camera):
@@ -302,7 +300,7 @@ class ZenohCamera(Camera):
             self._accept(header, sample.payload.to_bytes(), rx_ns)
 
     def _accept(self, h: FrameHeader, payload: bytes, rx_ns: int,
-                image: NDArray[np.uint8] | None = None) -> None:
+                image: Image | None = None) -> None:
         with self._cond:
             self.counts["received"] += 1
             if self._source is not None and h.source_id != self._source:

@@ -22,15 +22,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import yaml
 import zenoh
 from dvs_hw_opencv_camera import EndOfStream
-from numpy.typing import NDArray
 
 from dvs_hw.context import BuildContext
 from dvs_hw.interfaces import Camera, DeviceError, Rig
-from dvs_hw.types import Frame, GroundTruth, Intrinsics
+from dvs_hw.types import Frame, GroundTruth, Image, Intrinsics
 
 from .session import SessionConfig, open_session, peers
 from .wire import Encoding, StampClock, encode_frame
@@ -77,7 +75,7 @@ class FramePublisher:
     def peers(self) -> int:
         return peers(self._session) if self._session is not None else 0
 
-    def publish(self, image: NDArray[np.uint8], stamp_ns: int,
+    def publish(self, image: Image, stamp_ns: int,
                 intrinsics: Intrinsics | None) -> int:
         """Send one frame; returns its sequence number (1, 2, ...)."""
         if self._pub is None:

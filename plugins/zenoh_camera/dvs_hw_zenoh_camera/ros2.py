@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
+
+from dvs_hw.types import Image
 
 from .wire import Encoding, WireError
 
@@ -46,7 +47,7 @@ class RosImage:
     width: int
     height: int
     encoding: Encoding
-    image: NDArray[np.uint8] | None
+    image: Image | None
     data: bytes
 
 
@@ -121,8 +122,8 @@ def parse_image(buf: bytes) -> RosImage:
     if len(data) < step * h:
         raise WireError(f"Image data is {len(data)} bytes, expected step*height = {step * h}")
     rows = np.frombuffer(data, np.uint8, count=step * h).reshape(h, step)[:, :w * ch]
-    img = rows.reshape((h, w, ch)) if ch > 1 else rows
-    img = cv2.cvtColor(img, conv) if conv is not None else np.ascontiguousarray(img).copy()
+    view = rows.reshape((h, w, ch)) if ch > 1 else rows
+    img: Image = cv2.cvtColor(view, conv) if conv is not None else view.copy()
     return RosImage(stamp, frame_id, w, h, Encoding.BGR8 if img.ndim == 3 else Encoding.MONO8,
                     img, b"")
 

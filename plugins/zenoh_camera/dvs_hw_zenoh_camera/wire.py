@@ -39,9 +39,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from numpy.typing import NDArray
 
-from dvs_hw.types import Intrinsics
+from dvs_hw.types import Image, Intrinsics
 
 MAGIC = b"DVSF"
 VERSION = 1
@@ -126,7 +125,7 @@ def decode_header(attachment: bytes | None) -> FrameHeader:
     return FrameHeader(encoding, stamp_clock, seq, stamp, source_id, w, h, intr)
 
 
-def decode_image(header: FrameHeader, payload: bytes) -> NDArray[np.uint8]:
+def decode_image(header: FrameHeader, payload: bytes) -> Image:
     """The image of a frame whose header is already checked."""
     w, h = header.width, header.height
     if header.encoding in (Encoding.BGR8, Encoding.MONO8):
@@ -148,12 +147,12 @@ def decode_image(header: FrameHeader, payload: bytes) -> NDArray[np.uint8]:
 
 
 def decode_frame(payload: bytes, attachment: bytes | None
-                 ) -> tuple[FrameHeader, NDArray[np.uint8]]:
+                 ) -> tuple[FrameHeader, Image]:
     header = decode_header(attachment)
     return header, decode_image(header, payload)
 
 
-def encode_image(image: NDArray[np.uint8], encoding: Encoding, jpeg_quality: int = 80
+def encode_image(image: Image, encoding: Encoding, jpeg_quality: int = 80
                  ) -> bytes:
     """Image bytes for the payload; raw encodings convert colour/grey as the encoding says."""
     if image.dtype != np.uint8 or image.ndim not in (2, 3):
@@ -174,7 +173,7 @@ def encode_image(image: NDArray[np.uint8], encoding: Encoding, jpeg_quality: int
     return buf.tobytes()
 
 
-def encode_frame(image: NDArray[np.uint8], *, stamp_ns: int, seq: int,
+def encode_frame(image: Image, *, stamp_ns: int, seq: int,
                  intrinsics: Intrinsics | None, encoding: Encoding, source_id: int,
                  clock: StampClock = StampClock.REALTIME, jpeg_quality: int = 80
                  ) -> tuple[bytes, bytes]:
