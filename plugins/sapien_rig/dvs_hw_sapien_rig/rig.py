@@ -86,6 +86,11 @@ class SapienConfig(SimRigConfig):
     ambient: float = Field(0.35, ge=0, description="ambient light level")
     light: float = Field(2.5, ge=0, description="directional light level")
     shadows: bool = Field(False, description="directional shadows (slower on a CPU renderer)")
+    supersample: int = Field(
+        1, ge=1, le=4, description="render at this many times the resolution and area-average "
+        "down: anti-aliasing. A small or oblique target otherwise aliases (its texture is "
+        "sampled, not filtered) and a template tracker's correlation flickers; costs s^2 in "
+        "render time")
 
 
 class SapienJoints:
@@ -297,11 +302,14 @@ class SapienRig(SimRig):
         tc.set_pose(sapien.Pose())
 
     def _make_camera(self) -> sapien.render.RenderCameraComponent:
-        c, i = self.cfg, self.intr
-        cam = sapien.render.RenderCameraComponent(c.width, c.height, _shader_dir())
+        c, i, s = self.cfg, self.intr, self.cfg.supersample
+        cam = sapien.render.RenderCameraComponent(c.width * s, c.height * s, _shader_dir())
         # SAPIEN's principal point counts from the pixel edge, OpenCV's from the first pixel's
-        # centre: +0.5 makes the rendered image follow the OpenCV intrinsics (measured).
-        cam.set_perspective_parameters(c.near, c.far, i.fx, i.fy, i.cx + 0.5, i.cy + 0.5, 0.0)
+        # centre: +0.5 makes the rendered image follow the OpenCV intrinsics (measured). Pixel
+        # edges scale with the supersampling factor, so area-averaging s x s blocks gives back
+        # exactly these intrinsics.
+        cam.set_perspective_parameters(c.near, c.far, i.fx * s, i.fy * s, (i.cx + 0.5) * s,
+                                       (i.cy + 0.5) * s, 0.0)
         return cam
 
     def _build_pan_tilt(self, scene: sapien.Scene) -> None:
@@ -440,6 +448,9 @@ class SapienRig(SimRig):
         cam.take_picture()
         rgba = cam.get_picture("Color")
         img = cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR)
+        if self.cfg.supersample > 1:
+            img = cv2.resize(img, (self.cfg.width, self.cfg.height),
+                             interpolation=cv2.INTER_AREA)
         self.render_ms = (time.perf_counter() - t0) * 1e3
         return img
 

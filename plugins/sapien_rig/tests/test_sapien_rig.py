@@ -101,6 +101,30 @@ def test_frame_renders_target_where_truth_says(make_rig: Callable[..., SapienRig
     assert f.image[outside].std() > 5  # textured background, not a flat clear colour
 
 
+def test_supersampled_frame_keeps_the_intrinsics_and_smooths_the_edges(
+        make_rig: Callable[..., SapienRig]) -> None:
+    """supersample: 3 renders 3x larger and area-averages down: the same geometry (the
+    target's centroid where the truth says), fractional coverage along its outline."""
+    traj = {"type": "static", "position": [2.5, 0.4, -0.2], "yaw_deg": 25.0}
+    plain = make_rig(width=320, height=240, trajectory=traj).capture()
+    fine = make_rig(width=320, height=240, trajectory=traj, supersample=3).capture()
+    assert fine.image.shape == plain.image.shape == (240, 320, 3)
+    assert fine.intrinsics == plain.intrinsics
+    gt = fine.truth
+    assert gt is not None
+    x, y, _ = measured_centroid(fine)
+    assert x == pytest.approx(gt.centroid[0], abs=0.3)
+    assert y == pytest.approx(gt.centroid[1], abs=0.3)
+
+    # it is the 3x render area-averaged: a 960x720 camera with the same field of view
+    big = make_rig(width=960, height=720, trajectory=traj).capture().image
+    down = cv2.resize(big, (320, 240), interpolation=cv2.INTER_AREA)
+    diff = np.abs(fine.image.astype(int) - down.astype(int))
+    assert diff.mean() < 1.0
+    # and not the plain render: the outline is blended, not stair-stepped
+    assert np.abs(plain.image.astype(int) - down.astype(int)).mean() > diff.mean()
+
+
 def test_template_view_head_on_at_z0(make_rig: Callable[..., SapienRig]) -> None:
     rig = make_rig(z0=2.0, trajectory={"type": "static", "position": [4.0, 0.5, 0.0]})
     before = rig.capture()
