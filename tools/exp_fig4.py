@@ -196,7 +196,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--size", type=float, default=0.5, help="target side (m)")
     ap.add_argument("--noise", type=float, default=1.0, help="planar: pixel noise (grey levels)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--supersample", type=int, default=1, help="sapien: anti-aliasing factor")
+    ap.add_argument("--supersample", type=int, default=3,
+                    help="sapien: render this many times larger and area-average down "
+                    "(anti-aliasing; 8x the render time at 3)")
     ap.add_argument("--method", default="ic", choices=["ic", "esm", "ecc", "se3"])
     ap.add_argument("--tolerance", type=float, default=None,
                     help="rectified band (relative); default 0.03 planar, 0.05 sapien")

@@ -78,6 +78,10 @@ class SapienConfig(SimRigConfig):
     target_material: Literal["emissive", "lit"] = Field(
         "emissive", description="emissive: the target shows its texture whatever the lighting "
         "(the template matches every view); lit: shaded by the scene's lights")
+    board_thickness: float = Field(
+        0.002, ge=0, le=0.1, description="the backing board behind the textured face (m): its "
+        "bright edge shows beside the target when it turns (a 2 cm board made the template "
+        "tracker lose a 46 px target at 55-60 deg); 0: the face alone")
     joints: JointConfig = Field(default_factory=JointConfig)
     ground: bool = True
     ground_height: float = Field(-1.0, lt=0, description="ground plane z (m), below the rig")
@@ -388,15 +392,19 @@ class SapienRig(SimRig):
             mat = sapien.render.RenderMaterial(base_color=[1, 1, 1, 1], specular=0.2,
                                                roughness=0.8)
             mat.base_color_texture = self._texture("target", self.texture)
-        back = sapien.render.RenderMaterial(base_color=[0.85, 0.85, 0.85, 1], roughness=0.8)
+        half = max(c.board_thickness, 0.001) / 2  # the face is at z = 0, the board behind it
         b = scene.create_actor_builder()
-        b.add_box_collision(sapien.Pose([0, 0, 0.011]), [w / 2, h / 2, 0.01])
+        b.add_box_collision(sapien.Pose([0, 0, half + 0.0005]), [w / 2, h / 2, half])
         b.set_physx_body_type("kinematic")
         self.target = b.build_entity()
         self.target.name = "target"
-        board = sapien.render.RenderShapeBox([w / 2, h / 2, 0.01], back)
-        board.local_pose = sapien.Pose([0, 0, 0.011])
-        self.target.add_component(_body(_quad(w, h, mat), board))
+        shapes: list[sapien.render.RenderShape] = [_quad(w, h, mat)]
+        if c.board_thickness > 0:
+            back = sapien.render.RenderMaterial(base_color=[0.85, 0.85, 0.85, 1], roughness=0.8)
+            board = sapien.render.RenderShapeBox([w / 2, h / 2, c.board_thickness / 2], back)
+            board.local_pose = sapien.Pose([0, 0, c.board_thickness / 2 + 0.0005])
+            shapes.append(board)
+        self.target.add_component(_body(*shapes))
         self._target_body = self.target.find_component_by_type(
             sapien.physx.PhysxRigidDynamicComponent)
         p, R = c.trajectory.pose(0.0)
