@@ -34,7 +34,7 @@ from ..interfaces import PluginConfig, Tracker
 from ..types import FloatArray, Frame, Intrinsics, TemplateView, Track
 from .rectify import HomographyDecomposer, polygon_stats, rectify
 from .template import Aligner, _convex, levels_for, pyramid
-from .threshold import hsv_mask, largest_blob, learn_hsv_range
+from .threshold import colour_mask, largest_blob, learn_hsv_range
 
 
 class SegmentationConfig(PluginConfig):
@@ -99,18 +99,9 @@ class SegmentationTracker(Tracker):
         c = self.cfg
         if c.indicator == "soft":
             m: NDArray[Any] = ((self._soft(img) >= 0.5) * 255).astype(np.uint8)
-        elif c.mode == "hsv":
-            if img.ndim == 2:
-                raise ValueError("segmentation tracker in hsv mode needs colour frames; use "
-                                 "mode: otsu for grey images")
-            m = hsv_mask(img, self._low, self._high)
         else:
-            g = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-            flag = cv2.THRESH_BINARY if c.otsu_polarity == "bright" else cv2.THRESH_BINARY_INV
-            if self._otsu is None:
-                _, m = cv2.threshold(g, 0, 255, flag | cv2.THRESH_OTSU)
-            else:
-                _, m = cv2.threshold(g, self._otsu, 255, flag)
+            m = colour_mask(img, c.mode, self._low, self._high, c.otsu_polarity, self._otsu,
+                            "segmentation tracker")
         return cv2.morphologyEx(m, cv2.MORPH_OPEN, self._kernel)
 
     def _indicator(self, mask: NDArray[Any], scale: float = 1.0) -> NDArray[Any]:

@@ -58,6 +58,23 @@ def hsv_mask(bgr: Image, low: Image, high: Image
     return cv2.bitwise_or(a, b)
 
 
+def colour_mask(image: Image, mode: str, low: Image, high: Image, polarity: str,
+                otsu_level: float | None, who: str) -> Image:
+    """The target's pixels (255) by ``mode``: ``hsv`` within [low, high], or ``otsu``: grey
+    levels above (``polarity`` bright) or below (dark) ``otsu_level``, or Otsu's own level of
+    this image when None."""
+    if mode == "hsv":
+        if image.ndim == 2:
+            raise ValueError(f"{who} in hsv mode needs colour frames; use mode: otsu for grey "
+                             "images")
+        return hsv_mask(image, low, high)
+    g = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    flag = cv2.THRESH_BINARY if polarity == "bright" else cv2.THRESH_BINARY_INV
+    if otsu_level is None:
+        return cv2.threshold(g, 0, 255, flag | cv2.THRESH_OTSU)[1]
+    return cv2.threshold(g, otsu_level, 255, flag)[1]
+
+
 def learn_hsv_range(template: TemplateView, margin: int, min_saturation: int,
                     min_value: int, who: str) -> tuple[Image, Image]:
     """HSV bounds around the template region's circular mean hue (OpenCV hue is 0-180)."""
@@ -152,16 +169,8 @@ class ThresholdTracker(Tracker):
         """The mask of the window ``roi`` (whole image if None) and the window's origin."""
         c = self.cfg
         x0, y0, x1, y1 = roi if roi is not None else (0, 0, image.shape[1], image.shape[0])
-        sub = image[y0:y1, x0:x1]
-        if c.mode == "hsv":
-            if sub.ndim == 2:
-                raise ValueError("threshold tracker in hsv mode needs colour frames; use "
-                                 "mode: otsu for grey images")
-            m = hsv_mask(sub, self._low, self._high)
-        else:
-            g = sub if sub.ndim == 2 else cv2.cvtColor(sub, cv2.COLOR_BGR2GRAY)
-            flag = cv2.THRESH_BINARY if c.otsu_polarity == "bright" else cv2.THRESH_BINARY_INV
-            _, m = cv2.threshold(g, 0, 255, flag | cv2.THRESH_OTSU)
+        m = colour_mask(image[y0:y1, x0:x1], c.mode, self._low, self._high, c.otsu_polarity,
+                        None, "threshold tracker")
         if self._kernel is not None:
             m = cv2.morphologyEx(m, cv2.MORPH_OPEN, self._kernel)
         return m, (x0, y0)
