@@ -128,15 +128,9 @@ def _err(st: RunningStats) -> dict[str, float | None]:
     return {"rms": st.rms, "p95": st.percentile(95), "max": st.max}
 
 
-def _ms(st: RunningStats) -> dict[str, float | None]:
-    s = st.summary(1e3)
-    return {"p50": s["p50"], "p99": s["p99"], "mean": s["mean"], "max": s["max"]}
-
-
 def make_summary(cfg: RunConfig, loop: ServoLoop, outcome: LoopOutcome) -> dict[str, Any]:
     dur = max(loop.t_end - loop.t_start, 0.0)
     safety_counts = dict(loop.safety.counts) if loop.safety else {}
-    pe = loop.period_error.summary(1e3)
     return {
         "name": cfg.name,
         "exit": {"reason": outcome.reason, "code": outcome.exit_code},
@@ -146,14 +140,12 @@ def make_summary(cfg: RunConfig, loop: ServoLoop, outcome: LoopOutcome) -> dict[
         "rate_hz": {"target": cfg.loop.rate_hz,
                     "achieved": (1.0 / loop.period_stats.mean) if loop.period_stats.count
                     and loop.period_stats.mean > 0 else None},
-        "period_error_ms": {"p50": pe["p50"], "p99": pe["p99"], "max": pe["max"]},
+        "period_error_ms": loop.period_error.summary(1e3, "p50", "p99", "max"),
         "overruns": loop.overruns,
-        "stage_ms": {k: {"p50": v["p50"], "p99": v["p99"]}
-                     for k, v in loop.timer.summary_ms().items()},
-        "overhead_ms": _ms(loop.overhead),
-        "tick_ms": _ms(loop.tick_total),
-        "latency_ms": {"p50": loop.latency.summary(1e3)["p50"],
-                       "p99": loop.latency.summary(1e3)["p99"]},
+        "stage_ms": loop.timer.summary_ms("p50", "p99"),
+        "overhead_ms": loop.overhead.summary(1e3, "p50", "p99", "mean", "max"),
+        "tick_ms": loop.tick_total.summary(1e3, "p50", "p99", "mean", "max"),
+        "latency_ms": loop.latency.summary(1e3, "p50", "p99"),
         "tracking": {
             "frames": loop.frames, "lost": loop.lost, "no_frame": loop.no_frame,
             "reference": "ground truth" if loop.truth_frames else "measured",

@@ -58,16 +58,18 @@ class RunningStats:
     def percentile(self, q: float) -> float:
         return self.percentiles(q)[0]
 
-    def summary(self, scale: float = 1.0) -> dict[str, Any]:
+    def summary(self, scale: float = 1.0, *keys: str) -> dict[str, Any]:
+        """count, mean, std, min, max, p50, p99 (times ``scale``; None before any sample), or
+        only ``keys`` of them."""
         if self.count == 0:
-            return {"count": 0, "mean": None, "std": None, "min": None, "max": None,
-                    "p50": None, "p99": None}
-        p50, p99 = self.percentiles(50, 99)
-        return {
-            "count": self.count, "mean": self.mean * scale, "std": self.std * scale,
-            "min": self.min * scale, "max": self.max * scale,
-            "p50": p50 * scale, "p99": p99 * scale,
-        }
+            out: dict[str, Any] = {"count": 0, "mean": None, "std": None, "min": None,
+                                   "max": None, "p50": None, "p99": None}
+        else:
+            p50, p99 = self.percentiles(50, 99)
+            out = {"count": self.count, "mean": self.mean * scale, "std": self.std * scale,
+                   "min": self.min * scale, "max": self.max * scale,
+                   "p50": p50 * scale, "p99": p99 * scale}
+        return {k: out[k] for k in keys} if keys else out
 
 
 class StageTimer:
@@ -87,8 +89,8 @@ class StageTimer:
             self.last[stage] = dt
             self.stats[stage].add(dt)
 
-    def summary_ms(self) -> dict[str, dict[str, Any]]:
-        return {s: st.summary(1e3) for s, st in self.stats.items()}
+    def summary_ms(self, *keys: str) -> dict[str, dict[str, Any]]:
+        return {s: st.summary(1e3, *keys) for s, st in self.stats.items()}
 
 
 def throttled(interval_s: float) -> Callable[[], bool]:
