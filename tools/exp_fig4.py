@@ -10,9 +10,10 @@ Per frame, from the template tracker alone (no ground truth enters these estimat
   place (the tracker with ``alpha_method: rotation``);
 - rectified, eq. 27: ``(z0/t_z)^2`` from the estimated translation (``alpha_method:
   translation``).
-Beside them, for reference: the threshold tracker's segmented area over its template area, and
-that area rectified (eq. 26) with the GROUND-TRUTH rotation (``rectified_alpha_from_pose``),
-which shows what segmentation alone gives when the pose is known; and the truth: ``alpha``, the
+Beside them, for reference: the threshold tracker's segmented area (colour threshold, largest
+blob: not the eq. 28 segmentation tracker) over its template area, and that area rectified
+(eq. 26) with the GROUND-TRUTH rotation (``rectified_alpha_from_pose``), which shows what a
+measured area alone gives when the pose is known; and the truth: ``alpha``, the
 true raw ratio (projected area over template area) and ``cos(angle)``.
 
 Prints a table (max |error| of each series: against the truth alpha, and the raw ones against
@@ -47,8 +48,8 @@ SERIES = {
     "alpha_raw": ("raw, template tracker", True),
     "alpha_eq26": ("rectified eq. 26, template tracker", False),
     "alpha_eq27": ("rectified eq. 27, template tracker", False),
-    "alpha_raw_seg": ("raw, segmented area (threshold)", True),
-    "alpha_eq26_gt_rot": ("segmented area, eq. 26, TRUE rotation", False),
+    "alpha_raw_seg": ("raw, threshold tracker's area", True),
+    "alpha_eq26_gt_rot": ("threshold area, eq. 26, TRUE rotation", False),
 }
 
 

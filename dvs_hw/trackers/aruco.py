@@ -12,7 +12,8 @@ whole board's edges inform the warp, not four corners, which takes the error fro
 to about a tenth of that on small markers (samples that an over-exposure clips are left
 out). A refinement that does not converge near the
 detection (ZNCC below ``min_zncc`` or a corner moved more than ``max_refine_px``) is dropped
-and the detection's homography kept.
+and the detection's homography kept. ``Track.quality`` is the template's ZNCC under the
+homography reported (refined or not), ``Track.iterations`` the alignment's (0: detection only).
 """
 
 from __future__ import annotations
@@ -92,33 +93,38 @@ class ArucoTracker(Tracker):
         self.marker_id = mid
         self.marker0 = found[mid]
         self._decomposers = {}
-        self._aligner: Aligner | None = None
-        if self.cfg.refine:
-            g = template.image if template.image.ndim == 2 else cv2.cvtColor(
-                template.image, cv2.COLOR_BGR2GRAY)
-            side = min(np.ptp(template.corners[:, 0]), np.ptp(template.corners[:, 1]))
-            # two levels at most: the detection is within a pixel or two
-            self._aligner = Aligner(g.astype(np.float32), template.region_mask(),
-                                    template.corners, self.K0, levels_for(float(side), 24.0, 2))
+        g = template.image if template.image.ndim == 2 else cv2.cvtColor(
+            template.image, cv2.COLOR_BGR2GRAY)
+        side = min(np.ptp(template.corners[:, 0]), np.ptp(template.corners[:, 1]))
+        # two levels at most: the detection is within a pixel or two
+        self._aligner = Aligner(g.astype(np.float32), template.region_mask(),
+                                template.corners, self.K0, levels_for(float(side), 24.0, 2))
 
-    def _refine(self, image: NDArray[np.uint8], H: FloatArray) -> tuple[FloatArray, float] | None:
-        """The detection's homography refined by intensity alignment, or None."""
+    def _refine(self, image: NDArray[np.uint8], H: FloatArray) -> tuple[FloatArray, float, int]:
+        """(H, ZNCC of the template under it, alignment iterations): the detection's
+        homography refined by intensity alignment, or kept (0 iterations) when refinement is
+        off or does not converge near it. The ZNCC is the quality either way (0 when the
+        target's crop leaves the image or the warp is degenerate)."""
         al = self._aligner
-        if al is None:
-            return None
         q0 = apply_h(H, self.template.corners)
         cr = roi_pyramid(image, q0, 0.1, 4, al.n_levels)
         if cr is None:
-            return None
-        try:
-            Hr, score, _ = al.align_ic(cr[0], cr[1], H, self.cfg.max_iterations, 0.01,
-                                       saturated=clipped(cr[0]))
+            return H, 0.0, 0
+        sat = clipped(cr[0])
+        if self.cfg.refine:
+            try:
+                Hr, score, its = al.align_ic(cr[0], cr[1], H, self.cfg.max_iterations, 0.01,
+                                             saturated=sat)
+                moved = float(np.abs(apply_h(Hr, self.template.corners) - q0).max())
+                if score >= self.cfg.min_zncc and moved <= self.cfg.max_refine_px:
+                    return Hr, score, its
+            except (FloatingPointError, np.linalg.LinAlgError, cv2.error):
+                pass
+        try:  # no iteration: the correlation at the detection's own warp
+            _, score, _ = al.align_ic(cr[0], cr[1], H, 0, 0.01, saturated=sat)
         except (FloatingPointError, np.linalg.LinAlgError, cv2.error):
-            return None
-        moved = float(np.abs(apply_h(Hr, self.template.corners) - q0).max())
-        if score < self.cfg.min_zncc or not moved <= self.cfg.max_refine_px:
-            return None
-        return Hr, score
+            score = 0.0
+        return H, score, 0
 
     def reset(self) -> None:
         for d in self._decomposers.values():
@@ -135,10 +141,7 @@ class ArucoTracker(Tracker):
                               (time.perf_counter() - t0) * 1e3)
         H = cv2.getPerspectiveTransform(self.marker0.astype(np.float32), m.astype(np.float32))
         H = np.asarray(H, float) / H[2, 2]
-        quality = 1.0
-        refined = self._refine(frame.image, H)
-        if refined is not None:
-            H, quality = refined
+        H, quality, its = self._refine(frame.image, H)
         intr = frame.intrinsics
         dec = self._decomposers.get(intr)
         if dec is None:
@@ -152,4 +155,4 @@ class ArucoTracker(Tracker):
                      area_px=rect.area, H=H, corners=corners,
                      pose=rect.pose.matrix() if rect.pose is not None else None,
                      quality=float(max(0.0, min(1.0, quality))),
-                     iterations=1, time_ms=(time.perf_counter() - t0) * 1e3)
+                     iterations=its, time_ms=(time.perf_counter() - t0) * 1e3)

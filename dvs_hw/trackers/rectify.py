@@ -241,9 +241,10 @@ def rotation_homography(K0: FloatArray, K1: FloatArray, template_corners: FloatA
                         ) -> FloatArray:
     """``P_R``: template pixels to the image of the target turned by ``R_ct`` at the template
     depth ``z0``. With ``t_ct`` the centre goes on the current line of sight (``t_ct z0/t_z``):
-    the rotated view then differs from the current one by a scaling about the camera centre
-    alone, so eq. 26 gives ``(z0/t_z)^2`` exactly even off the optical axis; without it the
-    centre stays where the template had it (the paper's literal reading, which is off by the
+    the rotated view then sees the target from the current direction, and eq. 26 gives
+    ``(z0/t_z)^2`` up to how perspective foreshortens the target's extent at the two depths
+    (1.3% at 60 deg yaw and 2 m with z0 = 3 m; nothing head-on); without it the centre stays
+    where the template had it (the paper's literal reading, which is further off by the
     change of viewing angle for an off-axis target)."""
     K0inv = np.linalg.inv(K0)
     m_c = K0inv @ np.append(quad_centre(template_corners), 1.0)

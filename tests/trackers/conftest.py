@@ -33,15 +33,15 @@ def _sequence(poses: list[Pose], width: int = 320, size: float = 0.6, noise: flo
 
 
 def mixed_poses(n: int = 60) -> list[Pose]:
-    """Depth 1.5 -> 7.5 m (scale 5x), lateral sweeps, yaw/pitch up to 40/25 deg."""
+    """Depth 1.5 -> 7.5 m (scale 5x), lateral sweeps, yaw/pitch up to 60/45 deg."""
     out = []
     for k in range(n):
         s = k / (n - 1)
         z = 1.5 * 5 ** (0.5 - 0.5 * math.cos(2 * math.pi * s))  # 1.5 .. 7.5 .. 1.5
         lat = 0.08 * z * math.sin(2 * math.pi * s)
         out.append((np.array([z, lat, 0.05 * z * math.cos(4 * math.pi * s)]),
-                    math.radians(40 * math.sin(2 * math.pi * s)),
-                    math.radians(25 * math.sin(4 * math.pi * s))))
+                    math.radians(60 * math.sin(2 * math.pi * s)),
+                    math.radians(45 * math.sin(4 * math.pi * s))))
     return out
 
 

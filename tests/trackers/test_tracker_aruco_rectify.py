@@ -141,6 +141,34 @@ def test_aruco_refinement_under_over_exposure():
         img, gt = rig.render(R_wc, np.array(pos, float),
                              target_rotation(math.radians(yaw), math.radians(pitch)))
         tr = t.update(Frame(img, k, k, rig.intr, gt))
-        assert tr.ok and tr.quality < 1.0, tr.reason  # refined
+        assert tr.ok and tr.iterations > 0, tr.reason  # refined
+        assert 0.8 <= tr.quality <= 1.0
         errs.append(float(np.sqrt(np.mean(np.sum((tr.corners - gt.corners) ** 2, 1)))))
     assert max(errs) < 0.3, errs
+
+
+@pytest.mark.parametrize("refine", [True, False])
+def test_aruco_mixed_motion_scale_5x_blur_noise_brightness(tk, tmp_path, refine):
+    """The trackers' common sequence (depth 1.5 -> 7.5 m, yaw/pitch up to 60/45 deg, blur,
+    noise, a brightness step) on a 0.8 m marker board at 640 px: each frame a fresh detection."""
+    tex = _marker_texture(tmp_path / "marker.png")
+    _rig, tv, frames = tk.sequence(tk.mixed_poses(60), width=640, size=0.8, noise=2.0,
+                                   blur=0.7, brightness_step=1.3, texture=tex)
+    t = ArucoTracker(ArucoConfig(refine=refine))
+    t.initialize(tv)
+    t.activate()
+    res = [(t.update(f), f.truth) for f in frames]
+    assert all(tr.ok for tr, _ in res), [tr.reason for tr, _ in res if not tr.ok]
+    err = np.array([tk.corner_rms(tr.corners, gt.corners) for tr, gt in res])
+    a_err = np.array([abs(tr.alpha_rectified / gt.alpha - 1) for tr, gt in res])
+    its = np.array([tr.iterations for tr, _ in res])
+    q = np.array([tr.quality for tr, _ in res])
+    assert np.all((q > 0.5) & (q <= 1.0)), q  # the template's correlation under the warp
+    if refine:
+        assert np.all(its > 0)
+        assert np.median(err) < 0.35 and err.max() < 0.7, err  # 0.26 / 0.50 measured
+        assert np.median(a_err) < 0.01 and a_err.max() < 0.04, a_err
+    else:
+        assert np.all(its == 0)
+        assert np.median(err) < 0.5 and err.max() < 1.5, err  # 0.39 / 1.13 measured
+        assert np.median(a_err) < 0.02 and a_err.max() < 0.07, a_err

@@ -30,7 +30,7 @@ def test_mixed_motion_scale_5x_blur_noise_brightness(tk, method):
     res = _run(TemplateTracker(TemplateConfig(method=method)), tv, frames)
     assert all(tr.ok for tr, _ in res), [tr.reason for tr, _ in res if not tr.ok]
     err = np.array([tk.corner_rms(tr.corners, gt.corners) for tr, gt in res])
-    # corner error in units of the target's current size keeps far (22 px) and near frames fair
+    # corner error (px, RMS over the four corners) on targets from 22 px (far) to 110 px (near)
     assert np.median(err) < 0.25, err
     assert err.max() < 1.0, err
     a_err = np.array([abs(tr.alpha_rectified / gt.alpha - 1) for tr, gt in res])
