@@ -174,6 +174,13 @@ class SerialPtuBase(PanTiltActuator):
     def _halt_bytes(self) -> bytes:
         raise NotImplementedError
 
+    def _resync(self, kind: str) -> None:
+        """After a failed exchange (``kind``: timeouts, garbled, unit_errors): make sure the
+        failed try's late replies cannot be taken for the next one's. Here: discard what
+        arrives until the line is quiet (enough for a protocol whose replies name what they
+        answer); a protocol whose replies do not overrides it."""
+        self.drain(quiet_s=max(0.03, 20 * self.byte_s))
+
     def link_bytes(self) -> tuple[int, int]:
         """Bytes on the line (both ways) of one speed update, and of one position poll."""
         raise NotImplementedError
@@ -245,7 +252,7 @@ class SerialPtuBase(PanTiltActuator):
                 self.counters[e.kind] += 1
                 self.emit("ptu_retry", f"{self.protocol}: {what}: {e} (try {attempt + 1} of "
                           f"{self.cfg.retries + 1})", what=what, cause=e.kind, attempt=attempt + 1)
-                self.drain(quiet_s=max(0.03, 20 * self.byte_s))
+                self._resync(e.kind)
         assert last is not None
         raise DeviceError(f"{self.protocol} on {self.url}: {what}: {last}, "
                           f"{self.cfg.retries + 1} tries. {self._hint(last.kind)}")

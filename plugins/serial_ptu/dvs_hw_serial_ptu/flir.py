@@ -74,6 +74,8 @@ class FlirPtu(SerialPtuBase):
         self.info: dict[str, Any] = {}
         self._threaded = False
         self._hit: set[int] = set()
+        self._res_read = False  # the unit's PR TR answers are known: they can mark a resync
+        self._marker_next = False
 
     # units ---------------------------------------------------------------------------------
     def rad_per_pos(self, axis: int) -> float:
@@ -136,12 +138,17 @@ class FlirPtu(SerialPtuBase):
             self._rx += self.read_some(deadline)
 
     def transact(self, cmds: list[str]) -> list[str]:
-        """Send ``cmds`` in one write; the text after ``*`` of each reply. Raises Transient."""
-        out = " ".join(cmds) + " "
+        """Send ``cmds`` in one write; the text after ``*`` of each reply. Raises Transient.
+        After a resync (:meth:`_resync`) the write starts with the ``PR TR`` marker."""
+        marker = self._marker_next
+        self._marker_next = False
+        out = ("PR TR " if marker else "") + " ".join(cmds) + " "
         self._rx = b""
         self.write(out.encode("ascii"), out.strip())
-        expect = len(out) * (2 if self.cfg.echo else 1) + 12 * len(cmds)
+        expect = len(out) * (2 if self.cfg.echo else 1) + 12 * (len(cmds) + 2 * marker)
         deadline = time.monotonic() + expect * self.byte_s + self.cfg.timeout_s
+        if marker:
+            self._skip_to_marker(deadline)
         texts, errors = [], []
         for c in cmds:
             status, text = self._next_reply(c, deadline)
@@ -155,6 +162,28 @@ class FlirPtu(SerialPtuBase):
             if not is_query and t and _NUMBER.fullmatch(t):
                 raise Transient("garbled", f"{c}: got a value {t!r} for a command (out of step)")
         return texts
+
+    def _skip_to_marker(self, deadline: float) -> None:
+        """Read reply lines until the resolutions come back in a row; the lines before them
+        answered an earlier, failed try (counted ``stale_replies``)."""
+        seen: list[float | None] = []
+        while True:
+            while b"\n" in self._rx:
+                raw, self._rx = self._rx.split(b"\n", 1)
+                line = self._async_tokens(raw.decode("latin-1")).strip()
+                if not line:
+                    continue
+                _, status, text = parse_reply(line)
+                seen.append(first_number(text) if status == "*" else None)
+                a, b = seen[-2:] if len(seen) >= 2 else (None, None)
+                if (a is not None and b is not None and math.isclose(a, self.res[0])
+                        and math.isclose(b, self.res[1])):
+                    self.counters["stale_replies"] += len(seen) - 2
+                    return
+            if time.monotonic() >= deadline:
+                self.counters["stale_replies"] += len(seen)
+                raise Transient("timeouts", f"PR TR (resync): no answer in time, got {seen}")
+            self._rx += self.read_some(deadline)
 
     def numbers(self, cmds: list[str]) -> list[float]:
         texts = self.transact(cmds)
@@ -188,6 +217,7 @@ class FlirPtu(SerialPtuBase):
         if pr <= 0 or tr <= 0:
             raise DeviceError(f"{self.protocol}: nonsensical resolution {pr}, {tr}")
         self.res = (pr, tr)
+        self._res_read = True
         pn, px, tn, tx = (int(v) for v in self.retrying(
             "limits (PN PX TN TX)", lambda: self.numbers(["PN", "PX", "TN", "TX"])))
         self.pos_limits = (pn, px, tn, tx)
@@ -257,6 +287,22 @@ class FlirPtu(SerialPtuBase):
     def _halt_bytes(self) -> bytes:
         self._sent = [0, 0]
         return b"H "
+
+    def _resync(self, kind: str) -> None:
+        """FLIR replies do not say what they answer (``* 1234`` could be any position): a
+        reply to a timed-out try that came late would be taken for the next exchange's, one
+        poll behind, for good. So after a timeout the line must stay quiet as long as a reply
+        was allowed before the retry goes out (the unit answers in order: what it still owed
+        has come by then), and a retry after a timeout or a garbled reply asks for the
+        resolutions first (``PR TR``, known since the handshake) and discards every line until
+        they come back in a row, for replies later still. A ``!`` reply came in step."""
+        if kind == "timeouts":
+            t = self.cfg.timeout_s
+            self.drain(quiet_s=max(0.03, 20 * self.byte_s, t), max_s=2 * t + 0.1)
+        else:
+            super()._resync(kind)
+        if kind != "unit_errors" and self._res_read:
+            self._marker_next = True
 
     def link_bytes(self) -> tuple[int, int]:
         d = len(str(max(self.speed_bounds[1], self.speed_bounds[3]))) + 1

@@ -285,3 +285,28 @@ def test_tcp_socket_url(serve, ctx, closing):
     a.command(JointRates(0.0, 0.2))
     assert "TS223" in unit.log
     a.close()
+
+
+@pytest.mark.parametrize("delay", [0.25, 0.35, 0.6])
+def test_a_late_reply_without_echo_does_not_leave_the_replies_one_behind(serve, ctx, closing,
+                                                                         delay):
+    """FLIR replies do not name what they answer: after a timed-out try (timeout 0.15 s), its
+    late ``* pos`` lines must not be read as the next poll's (that stayed one poll behind for
+    good). A reply 0.25 s late comes while the line must stay quiet before the retry, one 0.6 s
+    late while the retry's own wait is followed by that quiet: both are drained. One 0.35 s
+    late lands in the retry's read: the retry's ``PR TR`` marker sorts it out."""
+    unit, srv = serve("flir", banner=False)
+    a = make(srv, ctx, closing, io="sync", poll_hz=1000)
+    a.activate()
+    assert not unit.echo
+    a.command(JointRates(0.5, 0.0))
+    time.sleep(0.1)
+    unit.inject("delay", count=1, arg=str(delay))
+    a.command(JointRates(0.5, 0.0))
+    assert a.counters["timeouts"] >= 1 and a.counters["faults"] == 0
+    # (which path caught the late pair depends on scheduling; the positions below must hold)
+    for _ in range(6):
+        time.sleep(0.1)  # 0.05 rad per poll interval at 0.5 rad/s: a lag would show
+        a.command(JointRates(0.5, 0.0))
+        _, p, _ = unit.sample()
+        assert abs(a.state().pan - p * RES * ARCSEC) < 0.01
