@@ -141,6 +141,9 @@ class PelcoD(SerialPtuBase):
         self.write(frame, label)
         if self.cfg.ack:
             f = self._read_frame(self._deadline(11), f"ACK to {label}", length=4)
+            if f[3] != frame[6]:  # an ACK repeats the checksum of the frame it answers
+                raise Transient("garbled", f"{label}: ACK {f.hex(' ')} is not for this frame "
+                                f"(checksum {frame[6]:#04x})")
             if f[1] != self.cfg.address or f[2] != 0:
                 raise Transient("unit_errors", f"{label}: ACK {f.hex(' ')} reports alarm "
                                 f"{f[2]:#04x}" if f[1] == self.cfg.address else
@@ -187,7 +190,7 @@ class PelcoD(SerialPtuBase):
     def _enter_velocity(self) -> None:
         self.retrying("stop", lambda: self.send(self.frame(0, 0, 0, 0), "STOP"))
         self._sent = (0, 0, 0)
-        self._dead_t = time.monotonic()
+        self._dead_t = self._now()
 
     def _exchange(self, rates: JointRates | None, poll: bool) -> tuple[float, float] | None:
         if rates is not None:
@@ -209,7 +212,7 @@ class PelcoD(SerialPtuBase):
         return self._dead[0], self._dead[1]
 
     def _dead_reckon(self) -> None:
-        now = time.monotonic()
+        now = self._now()  # the loop's clock in lockstep runs, as the unit's motion is
         if self._dead_t is not None:
             dt = now - self._dead_t
             lim = self._limits

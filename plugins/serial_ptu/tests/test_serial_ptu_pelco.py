@@ -84,6 +84,60 @@ def test_dead_reckoning_without_queries(serve, ctx, closing, events):
     assert a.state().pan > 0.0
 
 
+def test_dead_reckoning_follows_the_loops_clock(serve, closing, events):
+    """Lockstep runs: a blind unit's position integrates the commanded (quantised) rate over
+    the simulated clock's time, not over however long the wall clock took."""
+    from dvs_hw.clock import SimClock
+    from dvs_hw.context import BuildContext
+
+    clock = SimClock()
+    _, srv = serve("pelco", baud=115200, queries=False)
+    a = make(srv, BuildContext(clock=clock, emit=events), closing, io="sync",
+             query_position=False, poll_hz=1000)
+    a.activate()
+    a.command(JointRates(0.3, -0.2))
+    rate = a._cmd_rate  # what the speed bytes carry: 0.3 and -0.2 rad/s quantised
+    assert rate[0] == pytest.approx(0.3, rel=0.05) and rate[1] == pytest.approx(-0.2, rel=0.05)
+    time.sleep(0.2)  # wall time passes, simulated time does not
+    clock.advance(1.5)
+    a.command(JointRates(0.3, -0.2))
+    st = a.state()
+    assert st.pan == pytest.approx(1.5 * rate[0], abs=1e-9)
+    assert st.tilt == pytest.approx(1.5 * rate[1], abs=1e-9)
+
+
+def test_ack_for_another_frame_is_not_taken(serve, ctx, closing):
+    """An ACK repeats the checksum of the frame it answers; one that does not is garbled."""
+    _, srv = serve("pelco", baud=115200, ack=True)
+    a = make(srv, ctx, closing, io="sync", ack=True, query_position=False, retries=0)
+    a.activate()
+    a.send(a.frame(0, 0, 0, 0), "STOP")  # a right ACK passes
+    a._rx = b""
+    from dvs_hw_serial_ptu.common import Transient
+
+    class Wrong:  # the line delivers an ACK for some other frame
+        def __init__(self, port):
+            self.port = port
+
+        def write(self, data):
+            return self.port.write(data)
+
+        def flush(self):
+            self.port.flush()
+
+        @property
+        def in_waiting(self):
+            return 4
+
+        def read(self, n):
+            self.port.read(self.port.in_waiting or 1)
+            return bytes((0xFF, 1, 0x00, 0x55))
+
+    a.port = Wrong(a.port)
+    with pytest.raises(Transient, match="not for this frame"):
+        a.send(a.frame(0, 0x04, 0x20, 0), "MOVE")
+
+
 def test_wrong_address_does_not_answer(serve, ctx, closing):
     _, srv = serve("pelco", baud=115200, address=2)
     a = make(srv, ctx, closing, address=1, retries=1)
