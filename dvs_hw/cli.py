@@ -12,6 +12,7 @@ import json
 import logging
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from . import registry
 from .config import PLUGIN_SECTIONS, ConfigError, RunConfig, load_config
@@ -90,9 +91,17 @@ def _positive(text: str) -> float:
     return v
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors exit 1: argparse's own 2 means an invalid config here."""
+
+    def error(self, message: str) -> NoReturn:
+        self.print_usage(sys.stderr)
+        self.exit(1, f"{self.prog}: error: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="dvs-hw", description="Depth-invariant visual servoing "
-                                "for pan-tilt cameras")
+    p = _Parser(prog="dvs-hw", description="Depth-invariant visual servoing "
+                "for pan-tilt cameras")
     p.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 

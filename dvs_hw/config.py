@@ -48,7 +48,8 @@ class LoopConfig(BaseModel):
     rate_hz: float = Field(30.0, gt=0, le=10000, description="control rate")
     trigger: Literal["fixed", "frame"] = Field(
         "fixed", description="fixed: absolute deadlines at rate_hz; frame: one tick per new "
-        "frame (the camera's read() must block until one arrives; rate_hz is then a maximum)")
+        "frame (the camera's read() must block until one arrives; rate_hz is then a maximum). "
+        "On the simulated clock every tick renders its frame: frame acts as fixed there")
     clock: Literal["auto", "wall", "sim"] = Field(
         "auto", description="auto: simulated when the rig is simulated, else the wall clock")
     duration_s: float | None = Field(None, gt=0, description="stop after this long (s)")

@@ -258,9 +258,11 @@ class ServoLoop:
             except Exception as e:
                 stopped = "zero rate FAILED"
                 self.event("fault.stop", f"zero-rate command failed: {type(e).__name__}: {e}")
+        deactivated = "actuator deactivated"
         try:
             d.actuator.deactivate()
         except Exception as e:
+            deactivated = "actuator deactivate FAILED"
             self.event("fault.deactivate", f"actuator deactivate failed: {type(e).__name__}: {e}")
         self.device_stats = self._collect_stats()  # after the stop, before the devices close
         while self._video_pending and self.video_path is not None:
@@ -275,8 +277,9 @@ class ServoLoop:
             except Exception as e:
                 self.event("fault.close", f"{comp.kind} {comp.name} close failed: "
                            f"{type(e).__name__}: {e}")
-        self.event("stop", f"{stopped}, actuator deactivated ({self.outcome.reason})",
-                   {"zero_sent": stopped == "zero rate sent"})
+        self.event("stop", f"{stopped}, {deactivated} ({self.outcome.reason})",
+                   {"zero_sent": stopped == "zero rate sent",
+                    "deactivated": deactivated == "actuator deactivated"})
 
     # the loop -----------------------------------------------------------------------------
     def run(self) -> LoopOutcome:
@@ -319,6 +322,7 @@ class ServoLoop:
         return self.outcome
 
     _progress_shown = False
+    _next_progress_line = 0.0  # loop time (s) of the next progress line in a log
 
     def _loop(self) -> None:
         cfg = self.cfg
@@ -335,6 +339,9 @@ class ServoLoop:
             self._snap_times = [self.t_start + self.duration_s * (i + 0.5) / n for i in range(n)]
         last_tick: float | None = None
         frame_mode = cfg.loop.trigger == "frame" and not clock.simulated
+        if cfg.loop.trigger == "frame" and clock.simulated:
+            self.event("config", "loop.trigger=frame on the simulated clock: each tick renders "
+                       "its own frame, so the loop runs at fixed rate_hz", {"trigger": "fixed"})
         recent: deque[float] = deque(maxlen=10)
         while self._stop is None:
             self._missed = 0
@@ -606,7 +613,8 @@ class ServoLoop:
         if sys.stderr.isatty():
             sys.stderr.write("\r" + line)
             self._progress_shown = True
-        elif int(t) % 5 == 0:
+        elif t >= self._next_progress_line:  # a log, not a terminal: a line per 5 s of run
+            self._next_progress_line = max(self._next_progress_line + 5.0, t)
             sys.stderr.write(line + "\n")
         sys.stderr.flush()
 

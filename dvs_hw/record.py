@@ -41,7 +41,10 @@ _SCHEMAS: dict[str, dict[str, Any]] = {
     "/command/safe": {"pan": _NUM, "tilt": _NUM, "active": {"type": "array"}},
     "/joint_state": {"pan": _NUM, "tilt": _NUM, "pan_rate": _NUM, "tilt_rate": _NUM},
     "/truth": {"centroid": {"type": "array"}, "depth": _NUM, "alpha": _NUM,
-               "alpha_raw": _NUM, "visible": {"type": "boolean"}},
+               "alpha_raw": _NUM, "visible": {"type": "boolean"}, "corners": {"type": "array"},
+               "target_pose_cam": {"type": "array", "description": "4x4, target in the camera "
+                                   "frame (OpenCV axes, m)"},
+               "H": {"type": "array", "description": "3x3, template to image"}},
     "/event": {"kind": {"type": "string"}, "stamp_ns": {"type": "integer"},
                "message": {"type": "string"}, "data": {"type": "object"}},
     "/stats": {"final": {"type": "boolean"}},

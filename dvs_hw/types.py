@@ -113,6 +113,7 @@ class GroundTruth:
         return {
             "centroid": list(self.centroid), "depth": self.depth, "alpha": self.alpha,
             "alpha_raw": self.alpha_raw, "corners": self.corners.tolist(), "visible": self.visible,
+            "target_pose_cam": self.target_pose_cam.tolist(), "H": self.H.tolist(),
         }
 
 

@@ -127,17 +127,20 @@ def test_check_command_exit_codes(base_cfg, tmp_path, capsys):
     base_cfg["loop"]["bogus"] = 1
     assert main(["check", str(write(tmp_path, base_cfg))]) == 2
     assert "loop.bogus: unknown key" in capsys.readouterr().err
+    # usage errors are 1, not argparse's 2 (which here means an invalid config)
+    for argv in (["run"], ["run", "x.yaml", "--duration", "-1"], ["no-such-command"]):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 1, argv
+    assert "error:" in capsys.readouterr().err
 
 
 def test_shipped_configs_validate():
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1] / "configs"
-    import re
 
-    for p in sorted(root.glob("*.yaml")):
-        try:
-            load_config(p)
-        except ConfigError as e:
-            # a config whose backend plugin is not installed is the only acceptable failure
-            assert re.search(r"no \w+ plugin named|failed to import", str(e)), (p, e)
+    paths = sorted(root.glob("*.yaml"))
+    assert len(paths) >= 9
+    for p in paths:  # make setup installs every plugin: each shipped config must validate
+        load_config(p)

@@ -113,9 +113,18 @@ def test_closed_loop_planar_keeps_target_centred(base_cfg, tmp_path):
     assert tr["centroid_error_px"]["max"] < 25.0  # of a 160 px half-width
     assert tr["tracker_error_px"]["max"] < 2.0
     assert s["alpha"]["max"] == pytest.approx(9.0, rel=0.05)  # (3 m / 1 m)^2 at the nearest
-    topics = {t for t, _, _ in read_record(rec)}
+    msgs = list(read_record(rec))
+    topics = {t for t, _, _ in msgs}
     assert {"/tick", "/track", "/command/raw", "/command/safe", "/joint_state", "/truth",
             "/event", "/stats"} <= topics
+    # the truth carries the target's pose: its depth is the pose's z, alpha = (z0/z)^2
+    truth = [m for t, _, m in msgs if t == "/truth"]
+    assert len(truth) == 600
+    for m in truth[::50]:
+        T = np.asarray(m["target_pose_cam"])
+        assert T.shape == (4, 4) and np.asarray(m["H"]).shape == (3, 3)
+        assert T[2, 3] == pytest.approx(m["depth"]) and m["alpha"] == pytest.approx(
+            (3.0 / T[2, 3]) ** 2)
 
 
 def test_target_motion_without_control_drifts(base_cfg):
@@ -294,3 +303,27 @@ def test_frame_trigger_never_runs_faster_than_rate_hz(base_cfg):
     s = run_loop(parse_config(base_cfg), duration_s=1.0)
     # the cap is the check; the floor only shows it ran (uncapped it would run thousands)
     assert 30 <= s["ticks"] <= 101
+
+
+def test_progress_in_a_log_is_a_line_per_5_s_of_run(base_cfg, capsys, monkeypatch):
+    """stderr not a terminal (CI, ``| tee``): progress lines at t = 0, 5, 10 s, not per tick."""
+    import dvs_hw.loop as loop_mod
+
+    monkeypatch.setattr(loop_mod, "throttled", lambda _s: (lambda: True))  # every tick asks
+    base_cfg["loop"].update(progress=True)
+    s = run_loop(parse_config(base_cfg), duration_s=12.0)
+    assert s["exit"]["code"] == 0
+    import re
+
+    times = [float(m.group(1)) for m in re.finditer(r"^t=\s*([\d.]+)/12 s",
+                                                    capsys.readouterr().err, re.M)]
+    assert times == pytest.approx([0.0, 5.0, 10.0], abs=0.05), times
+
+
+def test_frame_trigger_on_the_sim_clock_says_it_runs_at_fixed_rate(base_cfg, tmp_path):
+    base_cfg["loop"].update(trigger="frame", rate_hz=30)
+    rec = tmp_path / "r.mcap"
+    s = run_loop(parse_config(base_cfg), duration_s=1.0, record_path=str(rec))
+    assert s["ticks"] == 30 and s["clock"] == "sim"
+    events = [m for t, _, m in read_record(rec) if t == "/event"]
+    assert any(e["kind"] == "config" and "fixed rate_hz" in e["message"] for e in events)
