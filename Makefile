@@ -11,7 +11,7 @@ PYTEST_ARGS ?= -m "not slow"
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml $(PLUGINS) tools/setup_env.sh
+$(STAMP): pyproject.toml $(PLUGINS) tools/setup_env.sh tools/setup_vulkan.sh
 	bash tools/setup_env.sh "$(PY)" "$(VENV)"
 	@touch $@
 

@@ -15,10 +15,10 @@ camera:
 actuator:
   plugin: flir_ptu
   port: /dev/ttyUSB0           # or socket://host:4000 (a D48E on Ethernet), rfc2217://host:port
-  baud: 9600                   # the unit's rate; 9600 carries ~20 updates+polls a second
+  baud: 9600                   # the unit's rate: 960 bytes/s, 22 per speed update, 24 per poll
   timeout_s: 0.25              # reply time allowed beyond the bytes' wire time
   retries: 2                   # a timed-out or garbled exchange is retried this often
-  poll_hz: 10                  # PP/TP polling: with 30 Hz updates, what 9600 baud carries
+  poll_hz: 5                   # PP/TP polling: 30 x 22 + 5 x 24 = 780 bytes/s fits 9600 baud
   loop_hz: 30                  # the rate below; warned about at configure if the link is short
   acceleration: null           # PA/TA in positions/s^2; null keeps the unit's setting
   max_rate: 1.5                # rad/s cap below the unit's PU (R-flir #9: factory speeds skip)

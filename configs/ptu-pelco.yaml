@@ -16,15 +16,16 @@ camera:
 actuator:
   plugin: pelco_d
   port: /dev/ttyUSB0
-  baud: 2400                   # the receiver's DIP-switch rate; 2400 carries ~7 updates+polls/s
+  baud: 2400                   # the receiver's DIP-switch rate: 240 bytes/s, 7 per speed update,
+                               # 28 per position poll (both axes): 20 x 7 + 2 x 28 = 196 fits
   address: 1                   # the receiver's address (1-based); a wrong one is silence
   rad_s_per_step: 0.0159       # CALIBRATE: rad/s per speed step (0x3F = 63 steps)
   query_position: true         # false for receivers that ignore 0x51/0x53 (dead reckoning)
   ack: false                   # true only if the receiver ACKs every command
   timeout_s: 0.3
   retries: 2
-  poll_hz: 5
-  loop_hz: 30
+  poll_hz: 2
+  loop_hz: 20                  # the loop rate below: what 2400 baud carries with the polls
   pan_min_deg: -170
   pan_max_deg: 170
   tilt_min_deg: -90
@@ -39,6 +40,7 @@ template:
 controller:
   law: depth_invariant
   k0: 1.5
+  k_max: 10.0                  # K_max / rate_hz < 1: the discrete loop stays stable at 20 Hz
   alpha_source: rectified
 kinematics:
   mode: jacobian
@@ -47,7 +49,7 @@ safety:
   soft_limits_deg: [-160, 160, -80, 25]
   on_lost: hold
 loop:
-  rate_hz: 30
+  rate_hz: 20                  # 2400 baud: raise with the baud rate (9600 carries 30 Hz + 5 Hz polls)
   clock: wall
 record:
   path: runs/ptu-pelco-{time}.mcap

@@ -144,3 +144,18 @@ def test_shipped_configs_validate():
     assert len(paths) >= 9
     for p in paths:  # make setup installs every plugin: each shipped config must validate
         load_config(p)
+
+
+def test_config_reference_is_up_to_date(tmp_path):
+    """docs/config.md is generated from the models: regenerate it when a model changes
+    (``.venv/bin/python tools/gen_config_doc.py``)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "config.md"
+    subprocess.run([sys.executable, str(root / "tools" / "gen_config_doc.py"), "--out",
+                    str(out)], check=True, capture_output=True, cwd=root, timeout=60)
+    assert out.read_text() == (root / "docs" / "config.md").read_text(), \
+        "docs/config.md is stale: run tools/gen_config_doc.py"

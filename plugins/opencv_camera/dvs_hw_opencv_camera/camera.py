@@ -15,6 +15,7 @@ file that is not a video, an empty folder.
 from __future__ import annotations
 
 import os
+import re
 import threading
 import time
 from pathlib import Path
@@ -37,6 +38,9 @@ class EndOfStream(DeviceError):
     """A replay reached its last frame and ``loop`` is off."""
 
 
+_URL = re.compile(r"^(rtsp|rtsps|rtmp|http|https|udp|tcp|srt)://", re.I)
+
+
 class StaleFrameError(TimeoutError):
     """The newest frame is older than the caller accepts (or there is none yet)."""
 
@@ -53,11 +57,12 @@ class IntrinsicsConfig(BaseModel):
 
 class OpenCVCameraConfig(PluginConfig):
     plugin: Literal["opencv"] = "opencv"
-    source: int | str = Field(0, description="device index (0), device path (/dev/video0), video "
-                              "file or image folder (relative to the config file)")
-    kind: Literal["auto", "device", "video", "images"] = Field(
-        "auto", description="what 'source' is; auto: int or /dev/* -> device, folder -> images, "
-        "file -> video")
+    source: int | str = Field(0, description="device index (0), device path (/dev/video0), "
+                              "stream URL (rtsp://, http(s)://, udp://, tcp:// of an IP camera), "
+                              "video file or image folder (relative to the config file)")
+    kind: Literal["auto", "device", "stream", "video", "images"] = Field(
+        "auto", description="what 'source' is; auto: int or /dev/* -> device, URL -> stream, "
+        "folder -> images, file -> video")
     backend: Literal["any", "v4l2", "ffmpeg", "gstreamer"] = "any"
     width: int | None = Field(None, ge=1, description="requested width (px); checked")
     height: int | None = Field(None, ge=1, description="requested height (px); checked")
@@ -75,7 +80,8 @@ class OpenCVCameraConfig(PluginConfig):
     strict_mode: bool = Field(True, description="refuse a device that does not deliver the "
                               "requested width/height/fps/fourcc (else: event and go on)")
     fps_tolerance: float = Field(0.5, ge=0, description="accepted |fps read back - fps|")
-    open_timeout_s: float = Field(5.0, gt=0, description="wait for the first frame")
+    open_timeout_s: float = Field(5.0, gt=0, description="stream: give up opening it, and "
+                                  "reading a frame, after this long (FFmpeg/GStreamer honour it)")
 
     @field_validator("fourcc")
     @classmethod
@@ -111,13 +117,21 @@ class _CaptureSource(_Source):
     """cv2.VideoCapture on a device or a file; grab() then retrieve() so the stamp taken in
     between is the capture time, not the decode time."""
 
-    def __init__(self, target: int | str, api: int, live: bool) -> None:
+    def __init__(self, target: int | str, api: int, live: bool, stream: bool = False,
+                 params: list[int] | None = None, timeout_s: float = 0.0) -> None:
         self.target = target
         self.live = live
-        self.description = f"device {target!r}" if live else f"video {target}"
-        self.cap = cv2.VideoCapture(target, api)
+        self.description = (f"stream {target}" if stream else f"device {target!r}" if live
+                            else f"video {target}")
+        self.cap = (cv2.VideoCapture(target, api, params) if params
+                    else cv2.VideoCapture(target, api))
         if not self.cap.isOpened():
             self.cap.release()
+            if stream:
+                raise DeviceError(
+                    f"opencv camera: cannot open stream {target} within {timeout_s:g} s "
+                    "(open_timeout_s): is the camera on and reachable, the URL, port and "
+                    "credentials right? Try it with `ffplay URL`.")
             if live:
                 raise DeviceError(
                     f"opencv camera: cannot open device {target!r}: missing, busy (another "
@@ -206,6 +220,8 @@ class OpenCVCamera(Camera):
             return c.kind
         if isinstance(c.source, int) or str(c.source).startswith("/dev/"):
             return "device"
+        if _URL.match(str(c.source)):
+            return "stream"
         path = self.context.resolve(c.source)
         if path.is_dir():
             return "images"
@@ -228,6 +244,13 @@ class OpenCVCamera(Camera):
             src = _CaptureSource(target, api, live=True)
             self._set_mode(src)
             return src
+        if kind == "stream":
+            ms = round(c.open_timeout_s * 1000)
+            return _CaptureSource(str(c.source), _BACKENDS["ffmpeg"] if c.backend == "any"
+                                  else api, live=True, stream=True,
+                                  params=[cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, ms,
+                                          cv2.CAP_PROP_READ_TIMEOUT_MSEC, ms],
+                                  timeout_s=c.open_timeout_s)
         path = self.context.resolve(c.source)
         if kind == "images":
             if not path.is_dir():
@@ -300,7 +323,8 @@ class OpenCVCamera(Camera):
                 self._intr = Intrinsics(w, h, i.fx, i.fy, i.cx, i.cy)
             else:
                 self._intr = Intrinsics.from_fov(w, h, c.fov_deg)
-            self._pending_first = first
+            # a replay hands its first frame out first; a live one is stale by activate()
+            self._pending_first = None if self._src.live else first
         except BaseException:
             self._src.close()
             self._src = None

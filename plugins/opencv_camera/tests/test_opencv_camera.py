@@ -172,3 +172,60 @@ def test_registered_entry_point() -> None:
     from dvs_hw import registry
 
     assert registry.load("camera", "opencv") is OpenCVCamera
+
+
+@pytest.fixture
+def http_server(video: Path):
+    """An HTTP server on 127.0.0.1 serving the video's folder, like an IP camera's stream."""
+    import functools
+    import http.server
+    import threading
+
+    class Quiet(http.server.SimpleHTTPRequestHandler):
+        def log_message(self, *args: object) -> None:
+            pass
+
+    srv = http.server.ThreadingHTTPServer(
+        ("127.0.0.1", 0), functools.partial(Quiet, directory=str(video.parent)))
+    t = threading.Thread(target=srv.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
+    t.start()
+    yield f"http://127.0.0.1:{srv.server_address[1]}"
+    srv.shutdown()
+    srv.server_close()
+    t.join(timeout=5)
+
+
+def test_network_stream_url_is_a_live_camera(http_server: str, video: Path) -> None:
+    """A URL source (rtsp://, http://, ...) opens through FFmpeg as a live stream: its frames
+    are the stream's, stamped at capture; the first frame grabbed while configuring is not
+    handed out later as if fresh."""
+    cam = OpenCVCamera(OpenCVCameraConfig(source=f"{http_server}/{video.name}",
+                                          open_timeout_s=5.0), BuildContext())
+    with cam:
+        cam.configure()
+        assert cam.stats()["source"].startswith("stream http://127.0.0.1:")
+        cam.activate()
+        t0 = time.monotonic_ns()
+        frames = [cam.read(5.0) for _ in range(3)]
+    idx = [index_of(f.image) for f in frames]
+    assert idx == sorted(idx) and idx[0] >= 1, idx  # frame 0 went to the mode check
+    assert all(f.stamp_ns >= t0 for f in frames)
+
+
+def test_network_stream_errors_name_the_url_and_the_timeout(http_server: str) -> None:
+    import socket
+
+    with pytest.raises(DeviceError, match=r"cannot open stream http://127\.0\.0\.1:\d+/none"
+                       r"\.avi within 0\.5 s"):
+        OpenCVCamera(OpenCVCameraConfig(source=f"{http_server}/none.avi", open_timeout_s=0.5),
+                     BuildContext()).configure()
+    # a camera that accepts the connection and never answers: open_timeout_s bounds the wait
+    with socket.socket() as silent:
+        silent.bind(("127.0.0.1", 0))
+        silent.listen(1)
+        url = f"http://127.0.0.1:{silent.getsockname()[1]}/stream"
+        t0 = time.monotonic()
+        with pytest.raises(DeviceError, match="cannot open stream"):
+            OpenCVCamera(OpenCVCameraConfig(source=url, open_timeout_s=0.5),
+                         BuildContext()).configure()
+        assert time.monotonic() - t0 < 10.0  # gave up (FFmpeg's own default waits forever)

@@ -89,8 +89,12 @@ def test_real_unit_templates_drive_a_unit_on_the_overridden_port(serve, closing,
     cfg = load_config(CONFIG.parent / name, [f"actuator.port={srv.url}"])
     pc = cfg.plugin_config("actuator")
     assert pc.port == srv.url and pc.baud == baud
-    a = closing(registry.load("actuator", pc.plugin)(pc, BuildContext()))
+    kinds: list[str] = []
+    ctx = BuildContext(emit=lambda kind, msg, data: kinds.append(kind))
+    a = closing(registry.load("actuator", pc.plugin)(pc, ctx))
     a.configure()
+    assert "ptu_rate_budget" not in kinds  # the templates fit their own baud rates
+    assert a.budget["utilisation"] <= 0.9
     if protocol == "flir":
         assert a.limits.pan_rate_max == 1.5  # max_rate below the unit's PU
         assert a.limits.tilt_max > 0.8 > 0.6 > -a.limits.tilt_min  # tilt_sign -1 flips TN/TX
