@@ -9,6 +9,7 @@ killed in ``finally``.
 from __future__ import annotations
 
 import contextlib
+import os
 import shutil
 import socket
 import subprocess
@@ -24,6 +25,7 @@ import numpy as np
 import pytest
 import yaml
 from dvs_hw_zenoh_camera import ZenohCamera, ZenohCameraConfig
+from dvs_hw_zenoh_camera.camera import StaleFrameError
 
 from dvs_hw.context import BuildContext
 from dvs_hw.interfaces import DeviceError
@@ -182,6 +184,7 @@ def test_killed_publisher_detected_and_restart_picked_up(folder: Path, procs: Pr
         assert wait_for(lambda: cam.publisher_alive is False and not cam.streaming,
                         lost_after + 3.0), cam.stats()
         detected = time.monotonic() - t_kill
+        assert detected < lost_after + 1.5, f"detected after {detected:.2f} s"
         with pytest.raises(TimeoutError, match="publisher gone"):
             cam.read(0.2)
         cam.stats()
@@ -242,6 +245,54 @@ with open_session(SessionConfig(connect=[ep])) as s:
         pub.put(p, attachment=a)
         time.sleep(0.05)
 """
+
+
+OLD_STAMPS = """
+import sys, time, numpy as np
+from dvs_hw_zenoh_camera.publisher import FramePublisher
+from dvs_hw_zenoh_camera.session import SessionConfig
+from dvs_hw_zenoh_camera.wire import Encoding
+from dvs_hw.types import Intrinsics
+ep, age_s = sys.argv[1], float(sys.argv[2])
+intr = Intrinsics(32, 24, 30.0, 30.0, 15.5, 11.5)
+with FramePublisher(SessionConfig(connect=[ep]), "test/old", Encoding.BGR8) as pub:
+    end = time.monotonic() + 60
+    k = 0
+    while time.monotonic() < end:  # frames stamped age_s before they are sent (a lagging
+        k += 1                      # source clock or a queue upstream)
+        pub.publish(np.full((24, 32, 3), k % 256, np.uint8), time.time_ns() - int(age_s * 1e9),
+                    intr)
+        time.sleep(0.02)
+"""
+
+
+def test_stale_frames_refused_and_receive_stamps(procs: Procs, tmp_path: Path) -> None:
+    """Frames stamped 1 s before they are sent: ``max_age_s`` makes read() skip them (counted
+    stale), ``read_latest(max_age)`` refuses them or returns the newest, and ``stamps:
+    receive`` re-stamps them on arrival for a source whose clock cannot be trusted."""
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    with camera(key="test/old", session={"listen": [ep]}) as cam:
+        procs.script(tmp_path / "old.py", OLD_STAMPS, ep, "1.0")
+        cam.activate()
+        f = cam.read(10.0)
+        age = (cam.context.clock.now_ns() - f.stamp_ns) * 1e-9
+        assert 0.95 < age < 3.0  # the source's stamp, on this clock
+        with pytest.raises(StaleFrameError, match="old"):
+            cam.read_latest(0.5)
+        assert cam.read_latest(5.0).seq >= f.seq
+        assert cam.stats()["stale"] >= 1
+    with camera(key="test/old", session={"listen": [ep]}, max_age_s=0.5) as cam:
+        cam.activate()
+        with pytest.raises(TimeoutError, match="no new frame"):
+            cam.read(0.5)
+        assert cam.stats()["stale"] >= 5  # every frame came in too old and was skipped
+    with camera(key="test/old", session={"listen": [ep]}, max_age_s=0.5,
+                stamps="receive") as cam:
+        cam.activate()
+        f = cam.read(5.0)
+        assert (cam.context.clock.now_ns() - f.stamp_ns) * 1e-9 < 0.5
+        assert cam.stats()["stale"] == 0
 
 
 def test_corrupt_payloads_counted_and_skipped(procs: Procs, tmp_path: Path) -> None:
@@ -362,17 +413,43 @@ def test_wrong_credential_refused(folder: Path, certs: Path, procs: Procs, tmp_p
     client = (_tls_client(certs, port, password="guess") if who == "wrong_password"
               else _tls_client(certs, port, leaf="intruder", ca="ca", password="s3cret"))
     sess = _session_file(tmp_path / "pub.yaml", client)
-    pub = procs.publisher("--source", str(folder), "--loop", "--rate", "50", "--key",
-                          "test/tls", "--session", sess)
     cam = camera(key="test/tls", session=_tls_server(certs, port, auth=True),
                  first_frame_timeout_s=3.0)
     try:
+        pub = procs.publisher("--source", str(folder), "--loop", "--rate", "50", "--key",
+                              "test/tls", "--session", sess)
+        # the refusal must not be a publisher that had not started yet: its session is open
+        # (it prints its banner then) and it keeps trying while the camera waits 3 s
+        assert _banner(pub, 30.0), "the publisher never started"
         with pytest.raises(DeviceError, match=r"no peer connected.*TLS certificates or "
                                               r"credentials"):
             cam.configure()
         assert pub.poll() is None, "the publisher keeps running, unheard"
     finally:
         cam.close()
+    # the same server with the right credential: connects (the refusal was the credential)
+    good = _session_file(tmp_path / "good.yaml", _tls_client(certs, port, password="s3cret"))
+    with camera(key="test/tls", session=_tls_server(certs, port, auth=True)) as cam:
+        procs.publisher("--source", str(folder), "--loop", "--rate", "50", "--key", "test/tls",
+                        "--session", good)
+        cam.activate()
+        assert index_of(cam.read(5.0).image) >= 0
+
+
+def _banner(p: subprocess.Popen[bytes], timeout: float) -> bool:
+    """Wait (bounded) for the publisher's ``camera-publish:`` line on stderr."""
+    import select
+
+    assert p.stderr is not None
+    end = time.monotonic() + timeout
+    buf = b""
+    while time.monotonic() < end and p.poll() is None:
+        ready, _, _ = select.select([p.stderr], [], [], 0.1)
+        if ready:
+            buf += os.read(p.stderr.fileno(), 4096)
+            if b"camera-publish:" in buf:
+                return True
+    return False
 
 
 def test_cli_command_publishes_and_stops(folder: Path, tmp_path: Path) -> None:
