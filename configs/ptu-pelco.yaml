@@ -1,9 +1,9 @@
 # Template for a real Pelco-D pan-tilt (RS-485 through a USB adapter) and a local camera.
 # Pelco speed bytes are vendor-specific: calibrate rad_s_per_step first with
 #   dvs-hw ptu-probe --protocol pelco --port /dev/ttyUSB0 --baud 2400 --move
-# (it prints the measured speed where the unit answers the 0x51/0x53 position queries; set
-# rad_s_per_step = measured rad/s / speed step). Positive pan turns the optical axis LEFT,
-# positive tilt turns it DOWN: flip pan_sign/tilt_sign if the probe shows otherwise.
+# (where the unit answers the 0x51/0x53 position queries it measures the speed and prints
+# the rad_s_per_step to set, and which *_sign to flip if an axis turns the wrong way).
+# Positive pan turns the optical axis LEFT, positive tilt turns it DOWN.
 # Then: dvs-hw run configs/ptu-pelco.yaml --set actuator.port=/dev/serial/by-id/...
 name: ptu-pelco
 camera:

@@ -153,6 +153,8 @@ def _measure(act: SerialPtuBase, axis: int, rate: float, seconds: float) -> floa
 
 
 def _probe_main(args: argparse.Namespace) -> int:
+    from .pelco import PelcoD
+
     events: list[tuple[str, str]] = []
 
     def emit(kind: str, message: str, data: dict[str, Any]) -> None:
@@ -203,6 +205,15 @@ def _probe_main(args: argparse.Namespace) -> int:
                     ok &= good
                     print(f"  {name}: commanded {sgn * rate:+.3f} rad/s, measured {meas:+.3f} "
                           f"rad/s ({'ok' if good else 'WRONG'}, {100 * err:.0f}% off)")
+                    if meas * sgn < 0:
+                        print(f"    -> it turned the other way: set actuator.{name}_sign to "
+                              f"{-getattr(act.cfg, name + '_sign')}")
+                    if isinstance(act, PelcoD):  # speed bytes are the vendor's: calibrate
+                        steps = act.speed_byte(abs(rate))
+                        per = abs(meas) / steps
+                        print(f"    -> speed byte {steps}: {per:.5f} rad/s per step (configured "
+                              f"{act.cfg.rad_s_per_step:.5f}); set actuator.rad_s_per_step: "
+                              f"{per:.5f}")
             act.deactivate()
             print("  halted")
         s = act.stats()

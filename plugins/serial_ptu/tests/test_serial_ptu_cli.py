@@ -73,3 +73,20 @@ def test_commands_are_registered_with_the_core_cli():
     assert args.protocol == "pelco" and callable(args.func)
     args = cli.build_parser().parse_args(["ptu-emulator", "--protocol", "flir", "--tcp", "0"])
     assert args.tcp == 0
+
+
+def test_pelco_probe_move_measures_the_speed_step_to_calibrate(capsys):
+    """A unit whose 0x3F is 0.63 rad/s (0.01 rad/s per step) probed with a wrong calibration
+    (1/63 rad/s per step): the probe flags the speeds WRONG and prints the value to set."""
+    with emulator("--protocol", "pelco", "--tcp", "0", "--baud", "9600",
+                  "--rate-max", "0.63") as (_, port):
+        rc = main(["ptu-probe", "--protocol", "pelco", "--port", port, "--baud", "9600",
+                   "--rad-s-per-step", str(1 / 63), "--move", "--seconds", "1.0"])
+        out = capsys.readouterr().out
+    assert rc == 1, out  # the measured speeds are off by the calibration
+    import re
+
+    per = [float(x) for x in re.findall(r"set actuator\.rad_s_per_step: ([\d.]+)", out)]
+    assert len(per) == 4, out  # pan and tilt, out and back
+    assert all(abs(p - 0.01) < 0.0015 for p in per), per
+    assert "_sign" not in out  # directions are right
