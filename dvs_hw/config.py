@@ -85,12 +85,13 @@ class RecordConfig(BaseModel):
 class TemplateConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     source: Literal["auto", "rig", "first_frame"] = Field(
-        "auto", description="rig: the rig renders the target head-on at z0; first_frame: the "
-        "first frame with `corners`; auto: rig when it can, else first_frame")
+        "auto", description="rig: the rig renders the target head-on at its own rig.z0 "
+        "(template.z0 is then unused); first_frame: the first frame with `corners`, at "
+        "template.z0; auto: rig when it can, else first_frame")
     corners: list[tuple[float, float]] | None = Field(
         None, description="target corners in the first frame (TL, TR, BR, BL; px)")
-    z0: float = Field(1.0, gt=0, description="distance of the template view (m), nominal if "
-                      "unknown: alpha is a ratio, errors in z0 cancel")
+    z0: float = Field(1.0, gt=0, description="first_frame: distance of the template view "
+                      "(m), nominal if unknown: alpha is a ratio, errors in z0 cancel")
 
     @model_validator(mode="after")
     def _corners(self) -> TemplateConfig:

@@ -51,8 +51,11 @@ class KinematicsConfig(BaseModel):
     mode: Literal["jacobian", "ideal"] = Field(
         "jacobian", description="jacobian: exact mapping with cos(tilt) compensation; ideal: the "
         "paper's assumption that joint rates equal camera rates (signs from the mount)")
-    pan_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
-    tilt_axis: tuple[float, float, float] = (0.0, 1.0, 0.0)
+    pan_axis: tuple[float, float, float] = Field(
+        (0.0, 0.0, 1.0), description="pan joint axis in base coordinates (x forward, y left, "
+        "z up); normalised")
+    tilt_axis: tuple[float, float, float] = Field(
+        (0.0, 1.0, 0.0), description="tilt joint axis in pan-link coordinates; normalised")
     camera_rotation: tuple[tuple[float, float, float], ...] = Field(
         X_FORWARD_Z_UP, description="R_link_cam row by row: its columns are the camera's "
         "x, y, z axes in tilt-link coordinates (default: link x forward, y left, z up)")

@@ -55,3 +55,37 @@ def test_invalid_mount_rejected():
         KinematicsConfig(camera_rotation=((1, 0, 0), (0, 1, 0), (0, 0, -1)))
     with pytest.raises(ValueError, match="non-zero"):
         KinematicsConfig(pan_axis=(0, 0, 0))
+
+
+UPSIDE_DOWN = ((0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (0.0, 1.0, 0.0))  # camera rolled 180 deg
+
+
+def test_upside_down_mount_maps_through_its_own_axes():
+    k = PanTiltKinematics(KinematicsConfig(camera_rotation=UPSIDE_DOWN))
+    assert np.allclose(k.camera_rotation(0.0, 0.0)[:, 2], [1, 0, 0])  # still looks forward
+    q = k.to_joint(CameraRates(0.1, 0.2), JointState(0.0, 0.0))
+    assert q.tilt == pytest.approx(0.1) and q.pan == pytest.approx(0.2)  # both flipped
+
+
+@pytest.mark.parametrize("model", ["matched", "default"])
+def test_closed_loop_with_a_configured_mount(base_cfg, model):
+    """The rig's camera hangs upside down (rig.kinematics): the controller's kinematics must
+    say so too. Matched, the loop centres the target; with the default mount it drives the
+    camera away and loses it."""
+    from dvs_hw.app import run_loop
+    from dvs_hw.config import parse_config
+
+    mount = {"camera_rotation": [list(r) for r in UPSIDE_DOWN]}
+    base_cfg["rig"].update(kinematics=mount, trajectory={"type": "static",
+                                                         "position": [3.0, 0.4, 0.25]})
+    if model == "matched":
+        base_cfg["kinematics"] = mount
+    base_cfg["safety"] = {"on_lost": "abort", "lost_abort_s": 0.5}
+    s = run_loop(parse_config(base_cfg), duration_s=3.0)
+    err = s["tracking"]["centroid_error_px"]
+    if model == "matched":
+        assert s["exit"]["code"] == 0 and s["tracking"]["lost"] == 0
+        assert err["max"] > 15.0  # it started 22 px off-centre ...
+        assert err["rms"] < 8.0  # ... and was centred within the first second
+    else:
+        assert s["exit"]["code"] != 0 or s["tracking"]["lost"] > 0

@@ -41,7 +41,10 @@ class JointModel(JointRange):
 class PlanarConfig(SimRigConfig):
     plugin: Literal["planar"] = "planar"
     joints: JointModel = Field(default_factory=JointModel)
-    kinematics: KinematicsConfig = Field(default_factory=KinematicsConfig)
+    kinematics: KinematicsConfig = Field(
+        default_factory=KinematicsConfig, description="the simulated mechanism (the plant); the "
+        "top-level kinematics is the controller's model of it: set both alike unless a "
+        "mismatch is what is being tested")
     background: Literal["wall", "uniform"] = "wall"
     noise_std: float = Field(0.0, ge=0, description="Gaussian pixel noise (grey levels)")
     blur_sigma: float = Field(0.0, ge=0, description="Gaussian blur (px)")
