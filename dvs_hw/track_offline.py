@@ -112,7 +112,11 @@ def track_frames(tracker: Tracker, frames: Iterator[NDArray[Any]], corners: NDAr
     else:
         fx, fy, cx, cy = intrinsics
         intr = Intrinsics(w, h, fx, fy, cx, cy)
-    tracker.initialize(TemplateView(first, corners, intr, z0))
+    try:
+        tracker.initialize(TemplateView(first, corners, intr, z0))
+    except (ValueError, RuntimeError, cv2.error) as e:
+        raise SystemExit(f"dvs-hw track: tracker {tracker.name!r} cannot start on the first "
+                         f"frame with corners {corners.ravel().tolist()}: {e}") from e
     tracker.activate()
     try:
         yield _row(0, tracker.update(Frame(first, 0, 0, intr)))

@@ -131,3 +131,55 @@ def test_adaptive_levels_keep_accuracy(tk):
                          sum(tr.iterations for tr, _ in res[1:]))
     assert out[True][0].max() < 0.5 and np.median(out[True][0]) < 1.1 * np.median(out[False][0])
     assert out[True][1] < 0.5 * out[False][1]  # fewer iterations (measured: 154 vs 519)
+
+
+def test_orb_redetection_finds_a_target_rolled_in_the_image_plane(tk):
+    """The multi-scale search matches translation and scale only; a target turned 45 deg in
+    the image (camera roll) is found by the ORB + RANSAC path, then tracked."""
+    import cv2
+
+    from dvs_hw.geometry import apply_h
+    from dvs_hw.types import Frame
+
+    _rig, tv, frames = tk.sequence([(np.array([2.5, 0.1, 0.0]), 0.2, 0.0)], width=640, size=0.6)
+    f = frames[0]
+    h, w = f.image.shape[:2]
+    A = cv2.getRotationMatrix2D((w / 2 - 0.5, h / 2 - 0.5), 45.0, 1.0)
+    rolled = cv2.warpAffine(f.image, A, (w, h), flags=cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_REPLICATE)
+    truth = f.truth.corners @ A[:, :2].T + A[:, 2]
+    t = TemplateTracker(TemplateConfig())
+    t.initialize(tv)
+    t.activate()
+    gray = cv2.cvtColor(rolled, cv2.COLOR_BGR2GRAY)
+    # what the search proposes is not the target's pose ...
+    assert all(tk.corner_rms(apply_h(H, tv.corners), truth) > 5.0 for H in t.search(gray))
+    # ... ORB finds it ...
+    Hr = t.redetect(gray)
+    assert Hr is not None and tk.corner_rms(apply_h(Hr, tv.corners), truth) < 3.0
+    # ... and the tracker, whose first frame runs the global search, locks on to it
+    tr = t.update(Frame(rolled, 0, 0, f.intrinsics))
+    assert tr.ok and tk.corner_rms(tr.corners, truth) < 0.5
+
+
+def test_target_half_out_of_view_is_lost_by_min_visible(tk):
+    """Sliding out of the image: tracked while enough of the template is in view, declared
+    lost once less than min_visible is."""
+    xs = np.linspace(1.2, 2.2, 21)  # lateral position (m) at 3 m: leaves the 60 deg view
+    _rig, tv, frames = tk.sequence([(np.array([3.0, -y, 0.0]), 0.0, 0.0) for y in xs],
+                                   size=0.8)
+    res = _run(TemplateTracker(TemplateConfig(min_visible=0.5)), tv, frames)
+    w = frames[0].image.shape[1]
+
+    def share(c: np.ndarray) -> float:  # the target's width inside the image
+        return float(np.clip((w - 0.5 - c[:, 0].min()) / np.ptp(c[:, 0]), 0.0, 1.0))
+
+    for tr, gt in res:
+        s = share(gt.corners)
+        if s > 0.55:
+            assert tr.ok, (s, tr.reason)
+            assert tk.corner_rms(tr.corners, gt.corners) < 1.0
+            assert tr.quality == pytest.approx(s, abs=0.05)  # correlation x share in view
+        elif s < 0.45:
+            assert not tr.ok, s
+    assert any(not tr.ok and "view" in tr.reason for tr, _ in res)
