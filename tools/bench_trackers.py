@@ -38,7 +38,8 @@ TRACKERS: dict[str, Any] = {
     "template/esm": lambda cold: TemplateTracker(TemplateConfig(method="esm", redetect=not cold)),
     "template/ecc": lambda cold: TemplateTracker(TemplateConfig(method="ecc", redetect=not cold)),
     "template/se3": lambda cold: TemplateTracker(TemplateConfig(method="se3", redetect=not cold)),
-    "segmentation/gn": lambda cold: SegmentationTracker(SegmentationConfig(method="gn")),
+    "segmentation/gn": lambda cold: SegmentationTracker(SegmentationConfig(method="gn",
+                                                                           search=not cold)),
     # on the same motion with the printed marker of configs/planar-aruco.yaml as the texture;
     # a fresh detection every frame, so "identity" is the same as "previous"
     "aruco": lambda cold: ArucoTracker(ArucoConfig()),
@@ -149,13 +150,16 @@ def main(argv: list[str] | None = None) -> int:
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
-        for name in a.trackers:
+        colours = plt.get_cmap("tab10")
+        for k, name in enumerate(a.trackers):  # one colour per tracker, dashed from identity
             for init, ls in (("previous", "-"), ("identity", "--")):
                 rr = [r for r in rows if r["tracker"] == name and r["init"] == init]
+                if not rr or (name == "aruco" and init == "identity"):
+                    continue  # (a fresh detection each frame: identity is the same run)
                 ax[0].plot([r["width"] for r in rr], [r["ms_median"] for r in rr], ls,
-                           marker="o", label=f"{name} ({init})")
+                           color=colours(k), marker="o", label=f"{name} ({init})")
                 ax[1].plot([r["width"] for r in rr], [r["err_median_px"] for r in rr], ls,
-                           marker="o")
+                           color=colours(k), marker="o")
         ax[0].set(xlabel="image width (px)", ylabel="ms / frame (median)", yscale="log")
         ax[1].set(xlabel="image width (px)", ylabel="median corner error (px)", yscale="log")
         ax[0].legend(fontsize=6)

@@ -62,6 +62,9 @@ class SegmentationConfig(PluginConfig):
         0.95, ge=-1, le=1, description="below this, the blob search runs too (the warp may be "
         "a wrong local optimum) and the better match wins")
     min_visible: float = Field(0.3, ge=0, le=1, description="lost below this share in view")
+    search: bool = Field(True, description="the whole-image blob search that (re-)acquires "
+                         "the target; off: the alignment alone, from the previous warp (or "
+                         "identity at the start), as the paper's eq. 28 from identity")
     alpha_method: Literal["rotation", "translation"] = Field(
         "rotation", description="eq. 26 (segmented area over rotated template) or eq. 27")
 
@@ -292,7 +295,8 @@ class SegmentationTracker(Tracker):
                 best = r
 
         attempt(self.H)
-        if best is None or best[1] < self.cfg.confident_score or not self._acquired:
+        if self.cfg.search and (best is None or best[1] < self.cfg.confident_score
+                                or not self._acquired):
             attempt(self._find(img))
         if best is None:
             self.H = None

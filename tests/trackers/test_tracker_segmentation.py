@@ -56,6 +56,10 @@ def test_lost_and_found(tk):
     res = _run(SegmentationTracker(SegmentationConfig()), tv, frames)
     assert [tr.ok for tr, _ in res] == [True, False, True, True]
     assert tk.corner_rms(res[3][0].corners, res[3][1].corners) < 1.0
+    # without the blob search only the alignment from the last warp is left: nothing to
+    # start from once the target was gone, so it stays lost
+    res = _run(SegmentationTracker(SegmentationConfig(search=False)), tv, frames)
+    assert [tr.ok for tr, _ in res] == [True, False, False, False]
 
 
 def _aa_sequence(positions, supersample=4):

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -253,6 +254,24 @@ def test_short_closed_loop_keeps_target_in_view(tmp_path: Path) -> None:
     assert s["tracking"]["centroid_error_px"]["max"] < 15.0  # 160 px wide image
     assert len(s["snapshots"]) == 2 and all(Path(p).is_file() for p in s["snapshots"])
     assert (tmp_path / "run.mcap").stat().st_size > 0
+
+
+def test_real_time_mode_on_the_wall_clock(tmp_path: Path) -> None:
+    """``loop.clock: wall``: the physics follows the wall clock (each tick steps it up to
+    now), frames are stamped on it, and the loop keeps the target in view at 30 Hz."""
+    from dvs_hw.app import run_loop
+
+    cfg = _sim_config(tmp_path, 2.0, **{"rig.width": 160, "rig.height": 120,
+                                        "loop.clock": "wall"})
+    t0 = time.monotonic()
+    s = run_loop(cfg)
+    wall = time.monotonic() - t0
+    assert s["exit"]["code"] == 0, s["exit"]
+    assert s["clock"] == "wall" and wall >= 2.0  # real time, not faster
+    assert s["ticks"] >= 40 and s["tracking"]["lost"] == 0
+    assert s["safety_events"].get("watchdog", 0) == 0
+    assert s["tracking"]["centroid_error_px"]["max"] < 15.0
+    assert 0 <= s["latency_ms"]["p50"] < 100  # stamps on the loop's (wall) clock
 
 
 @pytest.mark.slow
