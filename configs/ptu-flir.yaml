@@ -16,7 +16,7 @@ actuator:
   plugin: flir_ptu
   port: /dev/ttyUSB0           # or socket://host:4000 (a D48E on Ethernet), rfc2217://host:port
   baud: 9600                   # the unit's rate: 960 bytes/s, 22 per speed update, 24 per poll
-  timeout_s: 0.25              # reply time allowed beyond the bytes' wire time
+  timeout_s: 0.1               # reply time allowed beyond the wire time (raise if replies time out)
   retries: 2                   # a timed-out or garbled exchange is retried this often
   poll_hz: 5                   # PP/TP polling: 30 x 22 + 5 x 24 = 780 bytes/s fits 9600 baud
   loop_hz: 30                  # the rate below; warned about at configure if the link is short

@@ -56,7 +56,9 @@ class SerialPtuConfig(PluginConfig):
     port: str = Field("/dev/ttyUSB0", description="device path or pyserial URL "
                       "(socket://host:port, rfc2217://host:port)")
     baud: int = Field(9600, gt=0)
-    timeout_s: float = Field(0.25, gt=0, description="reply time allowed beyond the wire time")
+    timeout_s: float = Field(0.1, gt=0, description="reply time allowed beyond the wire time "
+                             "(a PTU answers within milliseconds; also how long a silent unit "
+                             "takes to count as a fault: about (2 retries + 1) x this)")
     retries: int = Field(2, ge=0, description="retries of a timed-out or garbled exchange")
     poll_hz: float = Field(30.0, gt=0, description="position polling rate")
     io: Literal["auto", "thread", "sync"] = Field(
