@@ -195,21 +195,57 @@ def http_server(video: Path):
     t.join(timeout=5)
 
 
-def test_network_stream_url_is_a_live_camera(http_server: str, video: Path) -> None:
+@pytest.fixture
+def mjpeg_camera():
+    """An IP camera on 127.0.0.1: an HTTP MJPEG stream (multipart/x-mixed-replace) of the
+    pattern frames at 30 frames/s, at most 10 s per client."""
+    import http.server
+    import threading
+
+    class Stream(http.server.BaseHTTPRequestHandler):
+        def log_message(self, *args: object) -> None:
+            pass
+
+        def do_GET(self) -> None:
+            self.send_response(200)
+            self.send_header("Content-Type", "multipart/x-mixed-replace; boundary=frame")
+            self.end_headers()
+            try:
+                for i in range(300):
+                    _, buf = cv2.imencode(".jpg", pattern(i % 256))
+                    self.wfile.write(b"--frame\r\nContent-Type: image/jpeg\r\nContent-Length: "
+                                     + str(len(buf)).encode() + b"\r\n\r\n" + buf.tobytes()
+                                     + b"\r\n")
+                    time.sleep(1 / 30)
+            except (BrokenPipeError, ConnectionResetError):
+                pass  # the camera closed the stream
+
+    srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Stream)
+    srv.daemon_threads = True
+    t = threading.Thread(target=srv.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
+    t.start()
+    yield f"http://127.0.0.1:{srv.server_address[1]}/video.mjpg"
+    srv.shutdown()
+    srv.server_close()
+    t.join(timeout=5)
+
+
+def test_network_stream_url_is_a_live_camera(mjpeg_camera: str) -> None:
     """A URL source (rtsp://, http://, ...) opens through FFmpeg as a live stream: its frames
-    are the stream's, stamped at capture; the first frame grabbed while configuring is not
-    handed out later as if fresh."""
-    cam = OpenCVCamera(OpenCVCameraConfig(source=f"{http_server}/{video.name}",
-                                          open_timeout_s=5.0), BuildContext())
+    are the camera's, in order, stamped at capture; the first frame grabbed while configuring
+    is not handed out later as if fresh."""
+    cam = OpenCVCamera(OpenCVCameraConfig(source=mjpeg_camera, open_timeout_s=5.0),
+                       BuildContext())
     with cam:
         cam.configure()
-        assert cam.stats()["source"].startswith("stream http://127.0.0.1:")
+        assert cam.stats()["source"] == f"stream {mjpeg_camera}"
+        t0 = cam.context.clock.now_ns()  # the reader thread starts grabbing at activate()
         cam.activate()
-        t0 = time.monotonic_ns()
-        frames = [cam.read(5.0) for _ in range(3)]
+        frames = [cam.read(5.0) for _ in range(4)]
     idx = [index_of(f.image) for f in frames]
-    assert idx == sorted(idx) and idx[0] >= 1, idx  # frame 0 went to the mode check
-    assert all(f.stamp_ns >= t0 for f in frames)
+    assert idx == sorted(set(idx)) and idx[0] >= 1, idx  # frame 0 went to the mode check
+    stamps = [f.stamp_ns for f in frames]
+    assert stamps == sorted(stamps) and stamps[0] >= t0
 
 
 def test_network_stream_errors_name_the_url_and_the_timeout(http_server: str) -> None:
