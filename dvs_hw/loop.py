@@ -614,7 +614,7 @@ class ServoLoop:
             sys.stderr.write("\r" + line)
             self._progress_shown = True
         elif t >= self._next_progress_line:  # a log, not a terminal: a line per 5 s of run
-            self._next_progress_line = max(self._next_progress_line + 5.0, t)
+            self._next_progress_line = (math.floor(t / 5.0) + 1) * 5.0  # the next 5 s mark
             sys.stderr.write(line + "\n")
         sys.stderr.flush()
 

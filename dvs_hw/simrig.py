@@ -87,14 +87,14 @@ class SimJoints(Protocol):
 class SimRig(Rig):
     """What every simulated rig does alike: intrinsics and ground truth from the config, the
     world's time origin, frame stamps and sequence numbers, and the camera and actuator it
-    hands out (:class:`SimCamera`, :class:`SimActuator`). A subclass builds its world in
-    :meth:`on_configure` (after :meth:`_setup_target`), steps it in :meth:`_step` and renders
-    in :meth:`capture` through :meth:`_frame`."""
+    hands out (a :class:`SimCamera` and a :class:`SimActuator` unless the subclass sets its
+    own ``_camera``/``_actuator`` after ``super().__init__``). A subclass sets ``joints`` (a
+    :class:`SimJoints`) and builds its world in :meth:`on_configure` (after
+    :meth:`_setup_target`), steps it in :meth:`_step` and renders in :meth:`capture` through
+    :meth:`_frame`."""
 
     simulated = True
     joints: SimJoints
-    _camera: Camera  # set by the subclass's __init__
-    _actuator: PanTiltActuator
 
     def __init__(self, config: SimRigConfig, context: BuildContext) -> None:
         super().__init__(config, context)
@@ -103,6 +103,8 @@ class SimRig(Rig):
         self.t = 0.0  # world time (s) the physics has reached
         self._stamp_ns = 0  # the loop clock's time of the last advance: frames carry it
         self._seq = 0
+        self._camera: Camera = SimCamera(self)
+        self._actuator: PanTiltActuator = SimActuator(self)
 
     def _setup_target(self) -> None:
         """Intrinsics from ``focal_px`` or ``fov_deg``; the target's ground-truth model."""

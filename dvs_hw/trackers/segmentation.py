@@ -294,7 +294,9 @@ class SegmentationTracker(Tracker):
             elif best is None or r[1] > best[1]:
                 best = r
 
-        attempt(self.H)
+        # without the search, a lost or reset tracker starts again from identity (the
+        # template's own place), as at the start
+        attempt(self.H if self.H is not None or self.cfg.search else np.eye(3))
         if self.cfg.search and (best is None or best[1] < self.cfg.confident_score
                                 or not self._acquired):
             attempt(self._find(img))

@@ -56,10 +56,16 @@ def test_lost_and_found(tk):
     res = _run(SegmentationTracker(SegmentationConfig()), tv, frames)
     assert [tr.ok for tr, _ in res] == [True, False, True, True]
     assert tk.corner_rms(res[3][0].corners, res[3][1].corners) < 1.0
-    # without the blob search only the alignment from the last warp is left: nothing to
-    # start from once the target was gone, so it stays lost
+    # without the blob search only the alignment is left, from identity once the target was
+    # lost: the target back 0.4 m to the side is too far from there to be found ...
     res = _run(SegmentationTracker(SegmentationConfig(search=False)), tv, frames)
     assert [tr.ok for tr, _ in res] == [True, False, False, False]
+    # ... but back near the template's place it is
+    near2 = (np.array([3.1, -0.05, 0.03]), 0.0, 0.0)
+    _rig, tv, frames = tk.sequence([near, gone, near2], size=0.8)
+    res = _run(SegmentationTracker(SegmentationConfig(search=False)), tv, frames)
+    assert [tr.ok for tr, _ in res] == [True, False, True]
+    assert tk.corner_rms(res[2][0].corners, res[2][1].corners) < 1.0
 
 
 def _aa_sequence(positions, supersample=4):

@@ -14,6 +14,7 @@ file that is not a video, an empty folder.
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 import threading
@@ -38,6 +39,7 @@ class EndOfStream(DeviceError):
     """A replay reached its last frame and ``loop`` is off."""
 
 
+log = logging.getLogger(__name__)
 _URL = re.compile(r"^(rtsp|rtsps|rtmp|http|https|udp|tcp|srt)://", re.I)
 
 
@@ -365,6 +367,9 @@ class OpenCVCamera(Camera):
         return Frame(self._prepare(img), stamp, self._seq, self.intrinsics)
 
     def on_activate(self) -> None:
+        if self._thread is not None and self._thread.is_alive():
+            raise DeviceError("opencv camera: the previous reader is still stuck in grab() "
+                              "(a stalled stream); close the camera and open it again")
         self._stop.clear()
         self._error = None
         if self._threaded:
@@ -411,11 +416,16 @@ class OpenCVCamera(Camera):
     def on_deactivate(self) -> None:
         self._stop.set()
         if self._thread is not None:
-            self._thread.join(timeout=2.0)
-            self._thread = None
+            # a stalled stream's grab() returns after its read timeout (open_timeout_s)
+            self._thread.join(timeout=2.0 + self.cfg.open_timeout_s)
+            if not self._thread.is_alive():
+                self._thread = None
 
     def on_close(self) -> None:
         self.on_deactivate()
+        if self._thread is not None:  # still inside the capture: releasing it under the
+            log.warning("opencv camera: reader thread still in grab(); capture not released")
+            return                    # thread would be a use-after-free in OpenCV
         if self._src is not None:
             self._src.close()
             self._src = None

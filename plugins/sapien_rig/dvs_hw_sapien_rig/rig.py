@@ -32,7 +32,7 @@ from pydantic import Field
 from dvs_hw.context import BuildContext
 from dvs_hw.kinematics import X_FORWARD_Z_UP
 from dvs_hw.planar.textures import background_texture, load_texture
-from dvs_hw.simrig import JointRange, SimActuator, SimCamera, SimRig, SimRigConfig
+from dvs_hw.simrig import JointRange, SimCamera, SimRig, SimRigConfig
 from dvs_hw.trajectory import R_FACING
 from dvs_hw.types import (
     FloatArray,
@@ -209,7 +209,6 @@ class SapienRig(SimRig):
         self.physics_steps = 0
         self.joints = SapienJoints(self.cfg.joints)
         self._camera = SapienCamera(self)
-        self._actuator = SimActuator(self)
 
     # lifecycle ------------------------------------------------------------------------
     def on_configure(self) -> None:

@@ -254,7 +254,8 @@ class SerialPtuBase(PanTiltActuator):
                 self.counters[e.kind] += 1
                 self.emit("ptu_retry", f"{self.protocol}: {what}: {e} (try {attempt + 1} of "
                           f"{self.cfg.retries + 1})", what=what, cause=e.kind, attempt=attempt + 1)
-                self._resync(e.kind)
+                if attempt < self.cfg.retries:  # after the last try the fault's halt goes out
+                    self._resync(e.kind)
         assert last is not None
         raise DeviceError(f"{self.protocol} on {self.url}: {what}: {last}, "
                           f"{self.cfg.retries + 1} tries. {self._hint(last.kind)}")

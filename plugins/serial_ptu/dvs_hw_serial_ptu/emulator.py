@@ -617,7 +617,8 @@ class PelcoUnit(Unit):
 
     def _execute(self, frame: bytes) -> bytes:
         addr, _c1, c2, d1, d2 = frame[1:6]  # c1: camera, iris, focus (ignored)
-        ack = bytes((0xFF, addr, 0x00, frame[6])) if self.ack else b""
+        alarm = 0x00  # no alarm inputs: the ACK's checksum is the frame's plus the alarm byte
+        ack = bytes((0xFF, addr, alarm, (frame[6] + alarm) & 0xFF)) if self.ack else b""
         if c2 & 0x01:  # extended command
             if c2 in (0x51, 0x53):
                 if not self.queries:

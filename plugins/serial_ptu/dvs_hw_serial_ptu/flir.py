@@ -74,8 +74,11 @@ class FlirPtu(SerialPtuBase):
         self.info: dict[str, Any] = {}
         self._threaded = False
         self._hit: set[int] = set()
-        self._res_read = False  # the unit's PR TR answers are known: they can mark a resync
-        self._marker_next = False
+        # queries whose answers the handshake learnt: each retry after a lost reply starts
+        # with another of them, so the replies to it are told from any earlier try's
+        self._markers: list[tuple[tuple[str, str], tuple[float, float]]] = []
+        self._marker_next: int | None = None  # the marker the next write starts with
+        self._markers_used = 0  # since the last exchange that came back in step
 
     # units ---------------------------------------------------------------------------------
     def rad_per_pos(self, axis: int) -> float:
@@ -139,16 +142,17 @@ class FlirPtu(SerialPtuBase):
 
     def transact(self, cmds: list[str]) -> list[str]:
         """Send ``cmds`` in one write; the text after ``*`` of each reply. Raises Transient.
-        After a resync (:meth:`_resync`) the write starts with the ``PR TR`` marker."""
-        marker = self._marker_next
-        self._marker_next = False
-        out = ("PR TR " if marker else "") + " ".join(cmds) + " "
+        After a resync (:meth:`_resync`) the write starts with a marker query pair."""
+        marker = self._markers[self._marker_next] if self._marker_next is not None else None
+        self._marker_next = None
+        out = (" ".join(marker[0]) + " " if marker else "") + " ".join(cmds) + " "
         self._rx = b""
         self.write(out.encode("ascii"), out.strip())
-        expect = len(out) * (2 if self.cfg.echo else 1) + 12 * (len(cmds) + 2 * marker)
+        n_replies = len(cmds) + (2 if marker else 0)
+        expect = len(out) * (2 if self.cfg.echo else 1) + 12 * n_replies
         deadline = time.monotonic() + expect * self.byte_s + self.cfg.timeout_s
         if marker:
-            self._skip_to_marker(deadline)
+            self._skip_to_marker(marker, deadline)
         texts, errors = [], []
         for c in cmds:
             status, text = self._next_reply(c, deadline)
@@ -161,11 +165,14 @@ class FlirPtu(SerialPtuBase):
             is_query = not any(ch.isdigit() for ch in c)
             if not is_query and t and _NUMBER.fullmatch(t):
                 raise Transient("garbled", f"{c}: got a value {t!r} for a command (out of step)")
+        self._markers_used = 0  # in step again
         return texts
 
-    def _skip_to_marker(self, deadline: float) -> None:
-        """Read reply lines until the resolutions come back in a row; the lines before them
-        answered an earlier, failed try (counted ``stale_replies``)."""
+    def _skip_to_marker(self, marker: tuple[tuple[str, str], tuple[float, float]],
+                        deadline: float) -> None:
+        """Read reply lines until the marker's two known answers come back in a row; the lines
+        before them answered earlier, failed tries (counted ``stale_replies``)."""
+        (q0, q1), (v0, v1) = marker
         seen: list[float | None] = []
         while True:
             while b"\n" in self._rx:
@@ -176,13 +183,13 @@ class FlirPtu(SerialPtuBase):
                 _, status, text = parse_reply(line)
                 seen.append(first_number(text) if status == "*" else None)
                 a, b = seen[-2:] if len(seen) >= 2 else (None, None)
-                if (a is not None and b is not None and math.isclose(a, self.res[0])
-                        and math.isclose(b, self.res[1])):
+                if (a is not None and b is not None and math.isclose(a, v0)
+                        and math.isclose(b, v1)):
                     self.counters["stale_replies"] += len(seen) - 2
                     return
             if time.monotonic() >= deadline:
                 self.counters["stale_replies"] += len(seen)
-                raise Transient("timeouts", f"PR TR (resync): no answer in time, got {seen}")
+                raise Transient("timeouts", f"{q0} {q1} (resync): no answer in time, got {seen}")
             self._rx += self.read_some(deadline)
 
     def numbers(self, cmds: list[str]) -> list[float]:
@@ -217,13 +224,16 @@ class FlirPtu(SerialPtuBase):
         if pr <= 0 or tr <= 0:
             raise DeviceError(f"{self.protocol}: nonsensical resolution {pr}, {tr}")
         self.res = (pr, tr)
-        self._res_read = True
         pn, px, tn, tx = (int(v) for v in self.retrying(
             "limits (PN PX TN TX)", lambda: self.numbers(["PN", "PX", "TN", "TX"])))
         self.pos_limits = (pn, px, tn, tx)
         pl, pu, tl, tu = (int(v) for v in self.retrying(
             "speed bounds (PL PU TL TU)", lambda: self.numbers(["PL", "PU", "TL", "TU"])))
         self.speed_bounds = (pl, pu, tl, tu)
+        known = [(("PR", "TR"), (pr, tr)), (("PN", "PX"), (pn, px)), (("TN", "TX"), (tn, tx)),
+                 (("PU", "TU"), (pu, tu)), (("PL", "TL"), (pl, tl))]
+        self._markers = [m for i, m in enumerate(known)  # answers told apart from each other
+                         if all(m[1] != o[1] for o in known[:i])]
         if self.cfg.acceleration:
             a = self.cfg.acceleration
             self.retrying("acceleration", lambda: self.transact([f"PA{a}", f"TA{a}"]))
@@ -292,17 +302,19 @@ class FlirPtu(SerialPtuBase):
         """FLIR replies do not say what they answer (``* 1234`` could be any position): a
         reply to a timed-out try that came late would be taken for the next exchange's, one
         poll behind, for good. So after a timeout the line must stay quiet as long as a reply
-        was allowed before the retry goes out (the unit answers in order: what it still owed
-        has come by then), and a retry after a timeout or a garbled reply asks for the
-        resolutions first (``PR TR``, known since the handshake) and discards every line until
-        they come back in a row, for replies later still. A ``!`` reply came in step."""
+        was allowed (what comes late by less is drained), and the retry starts with a query
+        pair whose answers the handshake learnt (``PR TR``, then ``PN PX``, ``TN TX``, ...: a
+        different one for each retry in a row, since the try that carried the last one may be
+        late itself) and discards every line until they come back in a row. The unit answers
+        in order, so what precedes them is stale. A ``!`` reply came in step."""
         if kind == "timeouts":
             t = self.cfg.timeout_s
             self.drain(quiet_s=max(0.03, 20 * self.byte_s, t), max_s=2 * t + 0.1)
         else:
             super()._resync(kind)
-        if kind != "unit_errors" and self._res_read:
-            self._marker_next = True
+        if kind != "unit_errors" and self._markers:
+            self._marker_next = self._markers_used % len(self._markers)
+            self._markers_used += 1
 
     def link_bytes(self) -> tuple[int, int]:
         d = len(str(max(self.speed_bounds[1], self.speed_bounds[3]))) + 1

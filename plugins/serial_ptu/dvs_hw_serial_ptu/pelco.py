@@ -141,9 +141,10 @@ class PelcoD(SerialPtuBase):
         self.write(frame, label)
         if self.cfg.ack:
             f = self._read_frame(self._deadline(11), f"ACK to {label}", length=4)
-            if f[3] != frame[6]:  # an ACK repeats the checksum of the frame it answers
+            # an ACK carries the checksum of the frame it answers plus its alarm byte
+            if f[3] != (frame[6] + f[2]) & 0xFF:
                 raise Transient("garbled", f"{label}: ACK {f.hex(' ')} is not for this frame "
-                                f"(checksum {frame[6]:#04x})")
+                                f"(checksum {frame[6]:#04x} + alarm {f[2]:#04x})")
             if f[1] != self.cfg.address or f[2] != 0:
                 raise Transient("unit_errors", f"{label}: ACK {f.hex(' ')} reports alarm "
                                 f"{f[2]:#04x}" if f[1] == self.cfg.address else

@@ -287,14 +287,15 @@ def test_tcp_socket_url(serve, ctx, closing):
     a.close()
 
 
-@pytest.mark.parametrize("delay", [0.25, 0.35, 0.6])
+@pytest.mark.parametrize("delay", [0.25, 0.35, 0.6, 0.7])
 def test_a_late_reply_without_echo_does_not_leave_the_replies_one_behind(serve, ctx, closing,
                                                                          delay):
     """FLIR replies do not name what they answer: after a timed-out try (timeout 0.15 s), its
     late ``* pos`` lines must not be read as the next poll's (that stayed one poll behind for
-    good). A reply 0.25 s late comes while the line must stay quiet before the retry, one 0.6 s
-    late while the retry's own wait is followed by that quiet: both are drained. One 0.35 s
-    late lands in the retry's read: the retry's ``PR TR`` marker sorts it out."""
+    good). Depending on when the late replies come they are drained while the line must stay
+    quiet before a retry, or they land in a retry's read, where its marker pair sorts them
+    out; at 0.7 s and more, the first retry's own marker arrives in the second retry's read,
+    which is why each retry's marker is another query pair."""
     unit, srv = serve("flir", banner=False)
     a = make(srv, ctx, closing, io="sync", poll_hz=1000)
     a.activate()

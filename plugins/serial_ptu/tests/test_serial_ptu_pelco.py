@@ -129,13 +129,21 @@ def test_ack_for_another_frame_is_not_taken(serve, ctx, closing):
         def in_waiting(self):
             return 4
 
+        ack = bytes((0xFF, 1, 0x00, 0x55))
+
         def read(self, n):
             self.port.read(self.port.in_waiting or 1)
-            return bytes((0xFF, 1, 0x00, 0x55))
+            return self.ack
 
-    a.port = Wrong(a.port)
+    a.port = wrong = Wrong(a.port)
+    move = a.frame(0, 0x04, 0x20, 0)
     with pytest.raises(Transient, match="not for this frame"):
-        a.send(a.frame(0, 0x04, 0x20, 0), "MOVE")
+        a.send(move, "MOVE")
+    # an alarm: the checksum is the frame's plus the alarm byte, and the alarm is reported
+    wrong.ack = bytes((0xFF, 1, 0x01, (move[6] + 0x01) & 0xFF))
+    with pytest.raises(Transient, match="reports alarm 0x01") as e:
+        a.send(move, "MOVE")
+    assert e.value.kind == "unit_errors"
 
 
 def test_wrong_address_does_not_answer(serve, ctx, closing):

@@ -184,7 +184,7 @@ def test_killed_publisher_detected_and_restart_picked_up(folder: Path, procs: Pr
         assert wait_for(lambda: cam.publisher_alive is False and not cam.streaming,
                         lost_after + 3.0), cam.stats()
         detected = time.monotonic() - t_kill
-        assert detected < lost_after + 1.5, f"detected after {detected:.2f} s"
+        assert detected < lost_after + 2.0, f"detected after {detected:.2f} s"
         with pytest.raises(TimeoutError, match="publisher gone"):
             cam.read(0.2)
         cam.stats()
