@@ -120,25 +120,31 @@ class FlirPtu(SerialPtuBase):
                       "its limit (!" + axis + ")", axis="pan" if i == 0 else "tilt")
         return _ASYNC.sub("", line)
 
-    def _next_reply(self, cmd: str, deadline: float) -> tuple[str, str]:
-        """(status, text) of the next reply line; stale echoed replies are skipped."""
+    def _next_line(self, what: str, deadline: float) -> str:
+        """The next non-empty reply line, asynchronous ``!P``/``!T`` events taken out; Transient
+        ``timeouts`` when none is complete by ``deadline``."""
         while True:
             while b"\n" in self._rx:
                 raw, self._rx = self._rx.split(b"\n", 1)
                 line = self._async_tokens(raw.decode("latin-1")).strip()
-                if not line:
-                    continue
-                echo, status, text = parse_reply(line)
-                if not status:
-                    raise Transient("garbled", f"{cmd}: unexpected reply {raw!r}")
-                if self.cfg.echo and echo.upper().split()[-1:] != [cmd.upper()]:
-                    self.counters["stale_replies"] += 1
-                    continue
-                return status, text
+                if line:
+                    return line
             if time.monotonic() >= deadline:
                 got = f", got {self._rx!r}" if self._rx else ""
-                raise Transient("timeouts", f"{cmd}: no reply in time{got}")
+                raise Transient("timeouts", f"{what}: no reply in time{got}")
             self._rx += self.read_some(deadline)
+
+    def _next_reply(self, cmd: str, deadline: float) -> tuple[str, str]:
+        """(status, text) of the next reply line; stale echoed replies are skipped."""
+        while True:
+            line = self._next_line(cmd, deadline)
+            echo, status, text = parse_reply(line)
+            if not status:
+                raise Transient("garbled", f"{cmd}: unexpected reply {line!r}")
+            if self.cfg.echo and echo.upper().split()[-1:] != [cmd.upper()]:
+                self.counters["stale_replies"] += 1
+                continue
+            return status, text
 
     def transact(self, cmds: list[str]) -> list[str]:
         """Send ``cmds`` in one write; the text after ``*`` of each reply. Raises Transient.
@@ -174,23 +180,18 @@ class FlirPtu(SerialPtuBase):
         before them answered earlier, failed tries (counted ``stale_replies``)."""
         (q0, q1), (v0, v1) = marker
         seen: list[float | None] = []
-        while True:
-            while b"\n" in self._rx:
-                raw, self._rx = self._rx.split(b"\n", 1)
-                line = self._async_tokens(raw.decode("latin-1")).strip()
-                if not line:
-                    continue
-                _, status, text = parse_reply(line)
+        try:
+            while True:
+                _, status, text = parse_reply(self._next_line(f"{q0} {q1} (resync)", deadline))
                 seen.append(first_number(text) if status == "*" else None)
                 a, b = seen[-2:] if len(seen) >= 2 else (None, None)
                 if (a is not None and b is not None and math.isclose(a, v0)
                         and math.isclose(b, v1)):
                     self.counters["stale_replies"] += len(seen) - 2
                     return
-            if time.monotonic() >= deadline:
-                self.counters["stale_replies"] += len(seen)
-                raise Transient("timeouts", f"{q0} {q1} (resync): no answer in time, got {seen}")
-            self._rx += self.read_some(deadline)
+        except Transient:
+            self.counters["stale_replies"] += len(seen)
+            raise
 
     def numbers(self, cmds: list[str]) -> list[float]:
         texts = self.transact(cmds)
