@@ -28,8 +28,8 @@ from pydantic import Field
 
 from ..geometry import apply_h
 from ..interfaces import PluginConfig, Tracker
-from ..types import FloatArray, Frame, Intrinsics, TemplateView, Track
-from .rectify import HomographyDecomposer, polygon_stats, rectify
+from ..types import FloatArray, Frame, TemplateView, Track
+from .rectify import Decomposers, polygon_stats, rectify
 from .template import Aligner, clipped, levels_for, roi_pyramid
 
 
@@ -66,7 +66,6 @@ class ArucoTracker(Tracker):
         if self.cfg.subpix:
             params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         self._detector = cv2.aruco.ArucoDetector(_dictionary(self.cfg.dictionary), params)
-        self._decomposers: dict[Intrinsics, HomographyDecomposer] = {}
 
     def detect(self, image: NDArray[np.uint8]) -> dict[int, FloatArray]:
         """Marker id -> its 4x2 corners (u, v) in ``image``."""
@@ -92,7 +91,7 @@ class ArucoTracker(Tracker):
                              f"{sorted(found) or 'none'})")
         self.marker_id = mid
         self.marker0 = found[mid]
-        self._decomposers = {}
+        self._decomposers = Decomposers(template)
         g = template.image if template.image.ndim == 2 else cv2.cvtColor(
             template.image, cv2.COLOR_BGR2GRAY)
         side = min(np.ptp(template.corners[:, 0]), np.ptp(template.corners[:, 1]))
@@ -127,8 +126,8 @@ class ArucoTracker(Tracker):
         return H, score, 0
 
     def reset(self) -> None:
-        for d in self._decomposers.values():
-            d.reset()
+        if hasattr(self, "_decomposers"):
+            self._decomposers.reset()
 
     def on_update(self, frame: Frame) -> Track:
         t0 = time.perf_counter()
@@ -143,10 +142,7 @@ class ArucoTracker(Tracker):
         H = np.asarray(H, float) / H[2, 2]
         H, quality, its = self._refine(frame.image, H)
         intr = frame.intrinsics
-        dec = self._decomposers.get(intr)
-        if dec is None:
-            dec = HomographyDecomposer(self.K0, intr.K, self.template.corners, self.template.z0)
-            self._decomposers[intr] = dec
+        dec = self._decomposers(intr)
         corners = apply_h(H, self.template.corners)
         _, cu, cv_ = polygon_stats(corners)
         rect = rectify(dec, H, self.cfg.alpha_method)

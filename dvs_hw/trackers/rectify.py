@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from ..geometry import apply_h, polygon_area
-from ..types import FloatArray
+from ..types import FloatArray, Intrinsics, TemplateView
 
 E3 = np.array([0.0, 0.0, 1.0])
 _I3 = np.eye(3)
@@ -284,6 +284,27 @@ class RectifiedAlpha:
     alpha_rotation: float
     pose: PlanePose | None
     area: float
+
+
+class Decomposers:
+    """One :class:`HomographyDecomposer` per camera intrinsics for one template (a camera may
+    change resolution mid-run; each keeps its own continuity)."""
+
+    def __init__(self, template: TemplateView) -> None:
+        self.template = template
+        self._by_intr: dict[Intrinsics, HomographyDecomposer] = {}
+
+    def __call__(self, intr: Intrinsics) -> HomographyDecomposer:
+        d = self._by_intr.get(intr)
+        if d is None:
+            t = self.template
+            d = HomographyDecomposer(t.intrinsics.K, intr.K, t.corners, t.z0)
+            self._by_intr[intr] = d
+        return d
+
+    def reset(self) -> None:
+        for d in self._by_intr.values():
+            d.reset()
 
 
 def rectify(decomposer: HomographyDecomposer, H: FloatArray, method: str = "translation",

@@ -31,8 +31,8 @@ from pydantic import Field
 
 from ..geometry import apply_h, polygon_area, polygon_centroid
 from ..interfaces import PluginConfig, Tracker
-from ..types import FloatArray, Frame, Intrinsics, TemplateView, Track
-from .rectify import HomographyDecomposer, polygon_stats, rectify
+from ..types import FloatArray, Frame, TemplateView, Track
+from .rectify import Decomposers, polygon_stats, rectify
 from .template import Aligner, _convex, levels_for, pyramid
 from .threshold import colour_mask, largest_blob, learn_hsv_range
 
@@ -186,22 +186,15 @@ class SegmentationTracker(Tracker):
         self.aligner = Aligner(self._indicator(phi0), band, template.corners, self.K0, levels,
                                c.max_points, zncc=False, erode_px=0)
         self.A0 = polygon_area(template.corners)
-        self._decomposers: dict[Intrinsics, HomographyDecomposer] = {}
+        self._decomposers = Decomposers(template)
         self.H = np.eye(3)
         self._acquired = False
 
     def reset(self) -> None:
         self.H = None
         self._acquired = False
-        for d in getattr(self, "_decomposers", {}).values():
-            d.reset()
-
-    def _decomposer(self, intr: Intrinsics) -> HomographyDecomposer:
-        d = self._decomposers.get(intr)
-        if d is None:
-            d = HomographyDecomposer(self.K0, intr.K, self.template.corners, self.template.z0)
-            self._decomposers[intr] = d
-        return d
+        if hasattr(self, "_decomposers"):
+            self._decomposers.reset()
 
     def _find(self, img: NDArray[np.uint8]) -> FloatArray | None:
         """Coarse warp from the largest blob of the whole frame: shift and scale."""
@@ -312,7 +305,7 @@ class SegmentationTracker(Tracker):
         _, cu, cv_ = polygon_stats(corners)
         # the segmented area, in units of the template's quadrilateral area
         seg_area = area * self.A0 / self.A0_seg
-        rect = rectify(self._decomposer(intr), H, self.cfg.alpha_method, measured_area=seg_area)
+        rect = rectify(self._decomposers(intr), H, self.cfg.alpha_method, measured_area=seg_area)
         return Track(ok=True, stamp_ns=frame.stamp_ns, centroid=(cu - intr.cx, cv_ - intr.cy),
                      alpha_raw=rect.alpha_raw, alpha_rectified=rect.alpha_rectified,
                      area_px=area, H=H, corners=corners,

@@ -47,8 +47,8 @@ from pydantic import Field
 
 from ..geometry import apply_h, polygon_area
 from ..interfaces import PluginConfig, Tracker
-from ..types import FloatArray, Frame, Intrinsics, TemplateView, Track
-from .rectify import E3, HomographyDecomposer, PlanePose, _fit_rt_given_n, polygon_stats, rectify
+from ..types import FloatArray, Frame, TemplateView, Track
+from .rectify import E3, Decomposers, PlanePose, _fit_rt_given_n, polygon_stats, rectify
 
 F32 = NDArray[Any]  # float32 images and sample vectors (OpenCV's stubs type them loosely)
 
@@ -620,7 +620,7 @@ class TemplateTracker(Tracker):
         # a mask only where the target leaves much of its bounding box (masked matching is slow)
         self._patch_mask = pm if cv2.countNonZero(pm) < 0.9 * pm.size else None
         self._patch_origin = (float(lo[0]), float(lo[1]))
-        self._decomposers: dict[Intrinsics, HomographyDecomposer] = {}
+        self._decomposers = Decomposers(template)
         self.reset()
         self.H = np.eye(3)  # first guess: the target where the template saw it
 
@@ -633,15 +633,8 @@ class TemplateTracker(Tracker):
         self._since_search = 0
         self._last_corr: float | None = None
         self._last_score = 0.0
-        for d in getattr(self, "_decomposers", {}).values():
-            d.reset()
-
-    def _decomposer(self, intr: Intrinsics) -> HomographyDecomposer:
-        d = self._decomposers.get(intr)
-        if d is None:
-            d = HomographyDecomposer(self.K0, intr.K, self.template.corners, self.template.z0)
-            self._decomposers[intr] = d
-        return d
+        if hasattr(self, "_decomposers"):
+            self._decomposers.reset()
 
     # -- per frame -----------------------------------------------------------------------
     def _crops(self, image: NDArray[np.uint8], H: FloatArray
@@ -864,7 +857,7 @@ class TemplateTracker(Tracker):
         intr = frame.intrinsics
         corners = apply_h(H, self.template.corners)
         _, cu, cv_ = polygon_stats(corners)
-        dec = self._decomposer(intr)
+        dec = self._decomposers(intr)
         rect = rectify(dec, H, self.cfg.alpha_method)
         pose = rect.pose.matrix() if rect.pose is not None else None
         alpha_rect = rect.alpha_rectified
