@@ -33,6 +33,7 @@ import threading
 import time
 import tty
 from abc import ABC, abstractmethod
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -109,6 +110,8 @@ class Unit(ABC):
         self.lock = threading.RLock()
         self.rng = random.Random(seed)
         self.baud_ok = True
+        self.buf = b""  # bytes received, not yet a complete command
+        self.t_last = time.monotonic()  # motion integrated up to here
 
     def inject(self, kind: str, count: int | None = 1, arg: str | None = None,
                after: int = 0) -> None:
@@ -165,8 +168,30 @@ class Unit(ABC):
         """(delay from power-up, bytes) the unit prints when it powers up."""
         return []
 
+    def feed(self, data: bytes) -> list[Output]:
+        """Bytes the client wrote; what the unit answers to the commands they complete."""
+        with self.lock:
+            self.tick()
+            self.buf += data
+            return self._parse()
+
     @abstractmethod
-    def feed(self, data: bytes) -> list[Output]: ...
+    def _parse(self) -> list[Output]:
+        """Execute the complete commands at the head of ``buf`` (consumed); their replies."""
+
+    def _elapsed(self) -> float:
+        """Seconds since the motion was last advanced (and mark it advanced to now)."""
+        now = time.monotonic()
+        dt, self.t_last = now - self.t_last, now
+        return dt
+
+    @staticmethod
+    def _substeps(dt_total: float, step: float = 0.002) -> Iterator[float]:
+        """``dt_total`` cut into integration steps of at most ``step``."""
+        while dt_total > 1e-9:
+            dt = min(step, dt_total)
+            dt_total -= dt
+            yield dt
 
     def segments(self, data: bytes) -> list[bytes]:
         """``data`` cut where commands may end, so each is fed when its last byte arrives."""
@@ -248,8 +273,6 @@ class FlirUnit(Unit):
         self.mode = "I"  # CI independent / CV pure velocity
         self.exec_mode = "I"  # I immediate / S slaved / A await pending
         self.limits_on = True
-        self.buf = b""
-        self.t_last = time.monotonic()
         self.awaiting = 0  # pending 'A' replies
         self._async = b""
         self._sent_rates = (math.nan, math.nan)
@@ -275,15 +298,11 @@ class FlirUnit(Unit):
 
     def tick(self) -> bytes:
         with self.lock:
-            now = time.monotonic()
-            dt_total = now - self.t_last
-            self.t_last = now
+            dt_total = self._elapsed()
             if self.joints is not None:
                 self._tick_attached()
             else:
-                while dt_total > 1e-9:
-                    dt = min(0.002, dt_total)
-                    dt_total -= dt
+                for dt in self._substeps(dt_total):
                     for ax in self._axes():
                         self._step(ax, dt)
             if self.awaiting and all(a.target is None for a in self._axes()):
@@ -335,30 +354,27 @@ class FlirUnit(Unit):
     def error_reply(self, reply: bytes) -> bytes:
         return b"! Illegal Command Entered\r\n"
 
-    def feed(self, data: bytes) -> list[Output]:
+    def _parse(self) -> list[Output]:
         out: list[Output] = []
-        with self.lock:
-            self.tick()
-            self.buf += data
-            while True:
-                m = re.search(rb"[ \r\n]", self.buf)
-                if m is None:
-                    break
-                tok = self.buf[: m.start()]
-                self.buf = self.buf[m.end():]
-                if not tok:
-                    continue
-                text = tok.decode("latin-1")
-                self.log.append(text)
-                echo = tok + b" " if self.echo else b""  # echoed as it arrives, before ED acts
-                body = self._execute(text)
-                if body is None:  # 'A' await: the '*' comes when motion ends
-                    self.awaiting += 1
-                    continue
-                out += self._reply(echo + body)
-                pre = self.tick()
-                if pre:
-                    out.append(Output(pre))
+        while True:
+            m = re.search(rb"[ \r\n]", self.buf)
+            if m is None:
+                break
+            tok = self.buf[: m.start()]
+            self.buf = self.buf[m.end():]
+            if not tok:
+                continue
+            text = tok.decode("latin-1")
+            self.log.append(text)
+            echo = tok + b" " if self.echo else b""  # echoed as it arrives, before ED acts
+            body = self._execute(text)
+            if body is None:  # 'A' await: the '*' comes when motion ends
+                self.awaiting += 1
+                continue
+            out += self._reply(echo + body)
+            pre = self.tick()
+            if pre:
+                out.append(Output(pre))
         return out
 
     def _q(self, verbose: str, terse: Any) -> bytes:
@@ -547,8 +563,6 @@ class PelcoUnit(Unit):
         self.q = [0.0, 0.0]
         self.qd = [0.0, 0.0]
         self.cmd = [0.0, 0.0]
-        self.buf = b""
-        self.t_last = time.monotonic()
         self._sent = (math.nan, math.nan)
 
     def segments(self, data: bytes) -> list[bytes]:
@@ -561,8 +575,7 @@ class PelcoUnit(Unit):
 
     def tick(self) -> bytes:
         with self.lock:
-            now = time.monotonic()
-            dt_total, self.t_last = now - self.t_last, now
+            dt_total = self._elapsed()
             if self.joints is not None:
                 st = self.joints.state()
                 self.q = [st.pan, st.tilt]
@@ -575,9 +588,7 @@ class PelcoUnit(Unit):
                     self.joints.command(JointRates(*cmd))
                     self._sent = (cmd[0], cmd[1])
                 return b""
-            while dt_total > 1e-9:
-                dt = min(0.002, dt_total)
-                dt_total -= dt
+            for dt in self._substeps(dt_total):
                 for i in range(2):
                     dv = max(-self.accel * dt, min(self.accel * dt, self.cmd[i] - self.qd[i]))
                     self.qd[i] += dv
@@ -587,32 +598,29 @@ class PelcoUnit(Unit):
                         self.qd[i] = 0.0
             return b""
 
-    def feed(self, data: bytes) -> list[Output]:
+    def _parse(self) -> list[Output]:
         out: list[Output] = []
-        with self.lock:
+        while True:
+            i = self.buf.find(b"\xff")
+            if i < 0:
+                self.buf = b""
+                break
+            if i:
+                self.buf = self.buf[i:]
+            if len(self.buf) < 7:
+                break
+            frame = self.buf[:7]
+            if pelco_checksum(frame[1:6]) != frame[6]:
+                self.buf = self.buf[1:]  # resync on the next 0xFF
+                continue
+            self.buf = self.buf[7:]
+            addr = frame[1]
+            self.log.append(frame.hex(" "))
+            if addr != self.address:
+                continue
+            reply = self._execute(frame)
+            out += self._reply(reply)
             self.tick()
-            self.buf += data
-            while True:
-                i = self.buf.find(b"\xff")
-                if i < 0:
-                    self.buf = b""
-                    break
-                if i:
-                    self.buf = self.buf[i:]
-                if len(self.buf) < 7:
-                    break
-                frame = self.buf[:7]
-                if pelco_checksum(frame[1:6]) != frame[6]:
-                    self.buf = self.buf[1:]  # resync on the next 0xFF
-                    continue
-                self.buf = self.buf[7:]
-                addr = frame[1]
-                self.log.append(frame.hex(" "))
-                if addr != self.address:
-                    continue
-                reply = self._execute(frame)
-                out += self._reply(reply)
-                self.tick()
         return out
 
     def _execute(self, frame: bytes) -> bytes:
