@@ -6,8 +6,13 @@ tells which frame a read returned.
 
 from __future__ import annotations
 
+import contextlib
+import http.server
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -174,33 +179,40 @@ def test_registered_entry_point() -> None:
     assert registry.load("camera", "opencv") is OpenCVCamera
 
 
+@contextlib.contextmanager
+def _serve(handler: type) -> Iterator[str]:
+    """An HTTP server on 127.0.0.1 in a thread; yields its base URL, stops it afterwards."""
+    srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    srv.daemon_threads = True
+    t = threading.Thread(target=srv.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
+    t.start()
+    try:
+        yield f"http://127.0.0.1:{srv.server_address[1]}"
+    finally:
+        srv.shutdown()
+        srv.server_close()
+        t.join(timeout=5)
+
+
 @pytest.fixture
-def http_server(video: Path):
-    """An HTTP server on 127.0.0.1 serving the video's folder, like an IP camera's stream."""
-    import functools
-    import http.server
-    import threading
+def http_server(video: Path) -> Iterator[str]:
+    """An HTTP server serving the video's folder."""
 
     class Quiet(http.server.SimpleHTTPRequestHandler):
+        def __init__(self, *args: Any, **kw: Any) -> None:
+            super().__init__(*args, directory=str(video.parent), **kw)
+
         def log_message(self, *args: object) -> None:
             pass
 
-    srv = http.server.ThreadingHTTPServer(
-        ("127.0.0.1", 0), functools.partial(Quiet, directory=str(video.parent)))
-    t = threading.Thread(target=srv.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
-    t.start()
-    yield f"http://127.0.0.1:{srv.server_address[1]}"
-    srv.shutdown()
-    srv.server_close()
-    t.join(timeout=5)
+    with _serve(Quiet) as url:
+        yield url
 
 
 @pytest.fixture
-def mjpeg_camera():
-    """An IP camera on 127.0.0.1: an HTTP MJPEG stream (multipart/x-mixed-replace) of the
-    pattern frames at 30 frames/s, at most 10 s per client."""
-    import http.server
-    import threading
+def mjpeg_camera() -> Iterator[str]:
+    """An IP camera: an HTTP MJPEG stream (multipart/x-mixed-replace) of the pattern frames at
+    30 frames/s, at most 10 s per client."""
 
     class Stream(http.server.BaseHTTPRequestHandler):
         def log_message(self, *args: object) -> None:
@@ -220,14 +232,8 @@ def mjpeg_camera():
             except (BrokenPipeError, ConnectionResetError):
                 pass  # the camera closed the stream
 
-    srv = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Stream)
-    srv.daemon_threads = True
-    t = threading.Thread(target=srv.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True)
-    t.start()
-    yield f"http://127.0.0.1:{srv.server_address[1]}/video.mjpg"
-    srv.shutdown()
-    srv.server_close()
-    t.join(timeout=5)
+    with _serve(Stream) as url:
+        yield f"{url}/video.mjpg"
 
 
 def test_network_stream_url_is_a_live_camera(mjpeg_camera: str) -> None:
