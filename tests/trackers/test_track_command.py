@@ -11,6 +11,15 @@ from dvs_hw.cli import main
 from dvs_hw.track_offline import COLUMNS
 
 
+def _rows_match_truth(rows, frames):
+    """Each frame's CSV row: tracked, corners within 0.5 px RMS, rectified alpha within 3%."""
+    for r, f in zip(rows, frames, strict=True):
+        assert r[1] == "1"
+        c = np.array([float(x) for x in r[2:10]]).reshape(4, 2)
+        assert np.sqrt(np.mean(np.sum((c - f.truth.corners) ** 2, 1))) < 0.5
+        assert abs(float(r[11]) / f.truth.alpha - 1) < 0.03
+
+
 def test_track_folder_writes_csv(tk, tmp_path):
     poses = tk.mixed_poses(60)[:8]
     rig, tv, frames = tk.sequence(poses, noise=1.0)
@@ -29,11 +38,7 @@ def test_track_folder_writes_csv(tk, tmp_path):
     rows = list(csv.reader(out.open()))
     assert rows[0] == COLUMNS
     assert len(rows) == 1 + 1 + len(frames)
-    for r, f in zip(rows[2:], frames, strict=True):
-        assert r[1] == "1"
-        c = np.array([float(x) for x in r[2:10]]).reshape(4, 2)
-        assert np.sqrt(np.mean(np.sum((c - f.truth.corners) ** 2, 1))) < 0.5
-        assert abs(float(r[11]) / f.truth.alpha - 1) < 0.03
+    _rows_match_truth(rows[2:], frames)
 
 
 def test_track_rejects_bad_corners(tmp_path, capsys):
@@ -67,11 +72,7 @@ def test_track_video_with_default_intrinsics(tk, tmp_path):
     assert rc == 0
     rows = list(csv.reader(out.open()))[1:]
     assert len(rows) == 1 + len(frames)
-    for r, f in zip(rows[1:], frames, strict=True):
-        assert r[1] == "1"
-        c = np.array([float(x) for x in r[2:10]]).reshape(4, 2)
-        assert np.sqrt(np.mean(np.sum((c - f.truth.corners) ** 2, 1))) < 0.5
-        assert abs(float(r[11]) / f.truth.alpha - 1) < 0.03
+    _rows_match_truth(rows[1:], frames)
 
 
 def test_track_tracker_that_cannot_start_is_a_clear_error(tk, tmp_path):
