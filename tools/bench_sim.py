@@ -7,6 +7,9 @@ Prints a table and one JSON line ``{"bench": "sim", ...}``. The first frame in a
 compiles SAPIEN's shaders (several seconds on lavapipe); it is reported apart and excluded from
 the per-frame numbers. On a CPU renderer the numbers depend on how busy the cores are.
 
+Rows marked s2, s3: 320x240 supersampled (``supersample: 2|3``: rendered at 2x/3x and
+area-averaged down).
+
 Usage: .venv/bin/python tools/bench_sim.py [--frames 90] [--skip-run]
 """
 
@@ -25,12 +28,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def bench_render(width: int, height: int, frames: int) -> dict[str, float]:
+def bench_render(width: int, height: int, frames: int, supersample: int = 1
+                 ) -> dict[str, float]:
     from dvs_hw_sapien_rig.rig import SapienConfig, SapienRig
 
     from dvs_hw.types import JointRates
 
-    rig = SapienRig(SapienConfig(width=width, height=height))
+    rig = SapienRig(SapienConfig(width=width, height=height, supersample=supersample))
     t0 = time.perf_counter()
     rig.configure()
     t_conf = time.perf_counter() - t0
@@ -51,7 +55,8 @@ def bench_render(width: int, height: int, frames: int) -> dict[str, float]:
         assert f.image.shape == (height, width, 3)
     rig.close()
     r = np.asarray(render) * 1e3
-    return {"width": width, "height": height, "configure_s": t_conf, "first_frame_s": t_first,
+    return {"width": width, "height": height, "supersample": supersample,
+            "configure_s": t_conf, "first_frame_s": t_first,
             "render_ms_p50": float(np.median(r)), "render_ms_p90": float(np.percentile(r, 90)),
             "render_ms_mean": float(r.mean()),
             "physics_ms_per_tick": float(np.median(physics) * 1e3)}
@@ -87,12 +92,15 @@ def main(argv: list[str] | None = None) -> int:
 
     device = probe()
     rows = [bench_render(w, h, args.frames) for w, h in ((160, 120), (320, 240), (640, 480))]
+    # supersampling (anti-aliasing, tools/exp_fig4.py uses 3): its cost at 320x240
+    rows += [bench_render(320, 240, args.frames, s) for s in (2, 3)]
     print(f"SAPIEN rig on {device} (LP_NUM_THREADS={os.environ.get('LP_NUM_THREADS', 'unset')}, "
           f"{os.cpu_count()} cores)")
-    print(f"{'size':>9} {'render p50 ms':>14} {'p90 ms':>8} {'physics ms/tick':>16} "
+    print(f"{'size':>12} {'render p50 ms':>14} {'p90 ms':>8} {'physics ms/tick':>16} "
           f"{'first frame s':>14}")
     for r in rows:
-        print(f"{r['width']:>4}x{r['height']:<4} {r['render_ms_p50']:>14.2f} "
+        ss = f" s{r['supersample']}" if r["supersample"] > 1 else "   "
+        print(f"{r['width']:>4}x{r['height']:<4}{ss} {r['render_ms_p50']:>14.2f} "
               f"{r['render_ms_p90']:>8.2f} {r['physics_ms_per_tick']:>16.2f} "
               f"{r['first_frame_s']:>14.2f}")
     out: dict[str, object] = {"bench": "sim", "device": device, "render": rows}
