@@ -5,6 +5,9 @@
    plus 0x51/0x53), back to back, per second and their latency, at each baud rate.
 2. Latency the serial path adds: from ``actuator.command(rates)`` to the emulated unit handing
    the new rate to the joints, for the I/O-thread and synchronous modes.
+3. Time to fault: a FLIR unit that goes silent mid-run (emulator ``silence``), from the fault
+   injection until the actuator has counted the fault and attempted its halt, at the default
+   ``timeout_s`` and ``retries``.
 
 Prints a table and one JSON line ``{"bench": "serial", ...}``.
 Usage: ``.venv/bin/python tools/bench_serial.py [--seconds 2] [--trials 60]``.
@@ -114,6 +117,26 @@ def added_latency(baud: int, io: str, trials: int) -> dict[str, Any]:
     return {"baud": baud, "io": io, "trials": len(lat), **_pct(lat)}
 
 
+def time_to_fault(trials: int) -> dict[str, Any]:
+    out = []
+    for _ in range(trials):
+        unit = FlirUnit(banner=False)
+        with EmulatorServer(unit, baud=115200) as srv:
+            a = FlirPtu(FlirPtuConfig(port=srv.url, baud=115200, io="thread", poll_hz=50,
+                                      sync_quiet_s=0.05), _quiet())
+            a.activate()
+            a.command(JointRates(0.3, 0.0))
+            time.sleep(0.2)
+            unit.inject("silence", count=None)
+            t0 = time.monotonic()
+            while a.counters["faults"] == 0 and time.monotonic() - t0 < 10.0:
+                time.sleep(0.002)
+            out.append(time.monotonic() - t0)
+            a.close()
+    cfg = FlirPtuConfig(port="x")
+    return {"timeout_s": cfg.timeout_s, "retries": cfg.retries, "trials": trials, **_pct(out)}
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=2.0, help="per round-trip measurement")
@@ -123,6 +146,7 @@ def main() -> int:
     rts = [round_trips_flir(b, args.seconds) for b in (9600, 115200)]
     rts += [round_trips_pelco(b, args.seconds) for b in (2400, 9600)]
     lats = [added_latency(b, io, args.trials) for b in (9600, 115200) for io in ("thread", "sync")]
+    ttf = time_to_fault(5)
 
     print("command + position query round trips through the pty emulator (paced at the baud)")
     print(f"{'protocol':<9}{'baud':>8}{'trips/s':>10}{'p50 ms':>9}{'p99 ms':>9}{'wire ms':>9}")
@@ -134,8 +158,12 @@ def main() -> int:
     for r in lats:
         print(f"{r['baud']:>8}{r['io']:>8}{r['p50_ms']:>9.2f}{r['p99_ms']:>9.2f}"
               f"{r['mean_ms']:>9.2f}")
+    print(f"\nsilent FLIR unit -> fault counted, halt attempted (timeout_s "
+          f"{ttf['timeout_s']:g}, retries {ttf['retries']}, {ttf['trials']} trials): p50 "
+          f"{ttf['p50_ms']:.0f} ms, p99 {ttf['p99_ms']:.0f} ms")
     target = next(r for r in rts if r["protocol"] == "flir" and r["baud"] == 115200)
     print(json.dumps({"bench": "serial", "round_trips": rts, "added_latency": lats,
+                      "time_to_fault": ttf,
                       "target_115200_hz": 100, "meets_target":
                       target["round_trips_per_s"] >= 100}))
     return 0
